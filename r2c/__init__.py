@@ -1,0 +1,29 @@
+"""r2c: train and ship the R2C restorer of CoRe-VLA.
+
+The public names are loaded lazily, so ``import r2c`` stays cheap and the torch-free runtime
+(``r2c.runtime``) never pulls torch in through the package root.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+__version__ = "0.1.0"
+
+_EXPORTS: dict[str, str] = {
+    "PairStore": "r2c.data.pair_store",
+    "Pair": "r2c.data.pair_store",
+    "R2CError": "r2c.errors",
+    "NAFNet": "r2c.model.nafnet",
+    "R2CModule": "r2c.train.module",
+    "R2CLoss": "r2c.losses.r2c_loss",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
+    raise AttributeError(f"module 'r2c' has no attribute {name!r}")

@@ -1,0 +1,57 @@
+"""The `r2c` command: a thin dispatcher over one module per subcommand.
+
+Each subcommand module exposes ``main(argv: list[str]) -> int`` and builds its own argparse parser,
+so importing the dispatcher stays cheap (no torch until a command needs it).
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+from r2c.errors import R2CError
+
+# name -> (module, one-line help). Modules are imported only when their command runs.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "build-pairs": ("r2c.data.build_pairs_cli", "build degraded/target training pairs from a LeRobot dataset"),
+    "train": ("r2c.train.cli", "train R2C from a YAML recipe (LightningCLI)"),
+    "export": ("r2c.export.cli", "export a checkpoint for the runtime (r2c export onnx ...)"),
+    "eval": ("r2c.evaluation.cli", "evaluate restoration on a camera-shift set"),
+    "libero": ("r2c.libero.cli", "LIBERO tools: record demonstrations-like scenes, make camera-shift sets"),
+    "bench": ("r2c.benchmarks.cli", "benchmarks that print figures (pairs, models, train, reproject, restore, etca)"),
+    "demo": ("r2c.demo", "the main job on the bundled example data"),
+}
+
+
+def dispatch(prog: str, table: dict[str, tuple[str, str]], argv: Sequence[str]) -> int:
+    """Run ``table[argv[0]]``'s ``main(argv[1:])``; print a command list on --help or no command."""
+    argv = list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        width = max(len(name) for name in table)
+        lines = [f"usage: {prog} COMMAND [ARGS...]", "", "commands:"]
+        lines += [f"  {name:<{width}}  {text}" for name, (_, text) in table.items()]
+        lines += ["", f"Run '{prog} COMMAND --help' for the options of a command."]
+        print("\n".join(lines))
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in table:
+        raise R2CError(f"unknown command '{name}' for {prog}; choose one of: {', '.join(table)}.")
+    module = importlib.import_module(table[name][0])
+    return int(module.main(rest) or 0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; user errors become one line on stderr and exit status 2."""
+    try:
+        return dispatch("r2c", COMMANDS, sys.argv[1:] if argv is None else argv)
+    except R2CError as err:
+        print(f"r2c: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("r2c: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,15 @@
+"""`r2c export FORMAT`: export a trained checkpoint."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from r2c.cli import dispatch
+
+FORMATS: dict[str, tuple[str, str]] = {
+    "onnx": ("r2c.export.onnx_export", "export to ONNX, verified against PyTorch, metadata embedded"),
+}
+
+
+def main(argv: Sequence[str]) -> int:
+    return dispatch("r2c export", FORMATS, argv)
