@@ -40,6 +40,8 @@ class FixtureSpec:
     fps: int = 10
     depth: bool = False
     repo_id: str = "local/r2c-fixture"
+    # One mp4 per episode (instead of LeRobot's shared file), so one episode's video can be corrupted alone.
+    video_file_per_episode: bool = False
 
 
 def intrinsics(size: tuple[int, int], fovy_deg: float = 45.0) -> np.ndarray:
@@ -85,8 +87,6 @@ def _features(spec: FixtureSpec) -> dict:
         features[DEPTH_KEY] = {"dtype": "video", "shape": (h, w, 1), "names": names, "info": {"is_depth_map": True}}
         features[INTRINSICS_KEY] = {"dtype": "float32", "shape": (9,), "names": None}
         features[POSE_KEY] = {"dtype": "float32", "shape": (16,), "names": None}
-    # Wrist camera first in the dict would make the default-camera rule visible; keep it second on purpose
-    # and test the rule separately through key order in the metadata.
     return features
 
 
@@ -94,7 +94,15 @@ def make_dataset(root: Path, spec: FixtureSpec = FixtureSpec()) -> Path:
     """Write a finalised LeRobot v3 dataset to ``root`` (which must not exist) and return ``root``."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    ds = LeRobotDataset.create(spec.repo_id, fps=spec.fps, features=_features(spec), root=root, use_videos=True)
+    ds = LeRobotDataset.create(
+        spec.repo_id,
+        fps=spec.fps,
+        features=_features(spec),
+        root=root,
+        use_videos=True,
+        # Any positive size below one episode's mp4 makes the writer start a new file for every episode.
+        video_files_size_in_mb=1e-6 if spec.video_file_per_episode else None,
+    )
     k = intrinsics(spec.size).astype(np.float32).reshape(9)
     pose = np.eye(4, dtype=np.float32).reshape(16)
     for episode, length in enumerate(spec.episode_lengths):
@@ -118,8 +126,16 @@ def make_dataset(root: Path, spec: FixtureSpec = FixtureSpec()) -> Path:
     return root
 
 
-def corrupt_video(root: Path, key: str = VIDEO_KEY) -> Path:
-    """Overwrite the camera's first video file with garbage bytes and return its path."""
-    path = next((root / "videos" / key).rglob("*.mp4"))
+def video_path(root: Path, episode: int, key: str = VIDEO_KEY) -> Path:
+    """The mp4 file that holds ``episode``'s frames of camera ``key``."""
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata("local/r2c-fixture", root=root)
+    return root / meta.get_video_file_path(episode, key)
+
+
+def corrupt_video(root: Path, episode: int = 0, key: str = VIDEO_KEY) -> Path:
+    """Overwrite the mp4 holding ``episode``'s frames of ``key`` with garbage bytes and return its path."""
+    path = video_path(root, episode, key)
     path.write_bytes(b"not a video" * 100)
     return path

@@ -78,19 +78,37 @@ def shard_complete(root: Path, shard: str) -> bool:
     return (shard_dir(root, shard) / SHARD_INDEX).is_file()
 
 
+class ShardWriter:
+    """Writes one shard pair by pair (so a long episode never sits in memory), then its index.
+
+    ``add`` writes a pair's three PNGs atomically; ``close`` writes ``pairs.json``, the shard's completion
+    marker. A shard killed before ``close`` has no index and is rebuilt from scratch by the next run.
+    """
+
+    def __init__(self, root: Path, shard: str) -> None:
+        self.shard = shard
+        self.folder = shard_dir(root, shard)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.rows: list[dict[str, Any]] = []
+
+    def add(self, pair: Pair) -> None:
+        stem = f"{len(self.rows):06d}"
+        atomic_write_bytes(self.folder / f"{stem}.input.png", encode_png(pair.input))
+        atomic_write_bytes(self.folder / f"{stem}.target.png", encode_png(pair.target))
+        atomic_write_bytes(self.folder / f"{stem}.mask.png", encode_png(pair.mask.astype(np.uint8) * 255))
+        self.rows.append({**pair.meta, "file": stem})
+
+    def close(self) -> list[dict[str, Any]]:
+        atomic_write_json(self.folder / SHARD_INDEX, {"shard": self.shard, "pairs": self.rows})
+        return self.rows
+
+
 def write_shard(root: Path, shard: str, pairs: Sequence[Pair]) -> list[dict[str, Any]]:
     """Write a shard's images, then its index; returns the metadata rows (with file names) written."""
-    folder = shard_dir(root, shard)
-    folder.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for i, pair in enumerate(pairs):
-        stem = f"{i:06d}"
-        atomic_write_bytes(folder / f"{stem}.input.png", encode_png(pair.input))
-        atomic_write_bytes(folder / f"{stem}.target.png", encode_png(pair.target))
-        atomic_write_bytes(folder / f"{stem}.mask.png", encode_png(pair.mask.astype(np.uint8) * 255))
-        rows.append({**pair.meta, "file": stem})
-    atomic_write_json(folder / SHARD_INDEX, {"shard": shard, "pairs": rows})
-    return rows
+    writer = ShardWriter(root, shard)
+    for pair in pairs:
+        writer.add(pair)
+    return writer.close()
 
 
 def read_shard_index(root: Path, shard: str) -> list[dict[str, Any]]:
@@ -123,7 +141,8 @@ class PairStore:
 
     ``store[i]`` is a dict with ``input`` (uint8 HxWx3), ``target`` (uint8 HxWx3), ``mask`` (bool HxW, True where
     the input pixel is missing) and ``meta`` (dict with ``split``, ``episode_index``, ``frame_index``, ``seed`` and
-    the degradation parameters). ``split`` restricts the store to ``"train"`` or ``"val"`` pairs.
+    the degradation parameters, plus the dataset provenance of the manifest: ``repo_id``, ``root``,
+    ``revision``, ``camera``). ``split`` restricts the store to ``"train"`` or ``"val"`` pairs.
     """
 
     def __init__(self, path: str | Path, split: str | None = None) -> None:
@@ -142,6 +161,8 @@ class PairStore:
             raise R2CError(f"pair store manifest {manifest_path} is not valid JSON ({err}).") from err
         if self.manifest.get("format") != FORMAT:
             raise R2CError(f"{manifest_path} is not an r2c pair-store manifest.")
+        source = self.manifest.get("source") or {}
+        self._provenance = {k: source[k] for k in ("repo_id", "root", "revision", "camera") if k in source}
         self._items: list[tuple[str, dict[str, Any]]] = []
         for shard in self.manifest["shards"]:
             for row in read_shard_index(self.root, shard["name"]):
@@ -159,7 +180,7 @@ class PairStore:
     @property
     def metas(self) -> list[dict[str, Any]]:
         """Metadata of every pair, in store order (no image is read)."""
-        return [dict(row) for _, row in self._items]
+        return [{**self._provenance, **row} for _, row in self._items]
 
     def paths(self, index: int) -> dict[str, Path]:
         """Paths of the three PNG files of pair ``index``."""
@@ -176,5 +197,5 @@ class PairStore:
             "input": read_png(paths["input"], color=True),
             "target": read_png(paths["target"], color=True),
             "mask": read_png(paths["mask"], color=False) > 127,
-            "meta": dict(self._items[index][1]),
+            "meta": {**self._provenance, **self._items[index][1]},
         }

@@ -1,0 +1,254 @@
+"""NAFNet (Chen et al. 2022, "Simple Baselines for Image Restoration") and its named configurations.
+
+The module layout and parameter names follow the official implementation (``intro``, ``encoders``, ``downs``,
+``middle_blks``, ``ups``, ``decoders``, ``ending``; inside a block ``norm1``, ``conv1`` .. ``conv5``, ``sca``,
+``norm2``, ``beta``, ``gamma``), so official checkpoints load with ``strict=True``.
+
+Two deliberate differences from the official code, neither of which changes the numbers beyond float rounding:
+- LayerNorm2d is ``F.layer_norm`` over a channels-last permute (the channel count is a Python int), which
+  exports to the ONNX opset-17 ``LayerNormalization`` op instead of a decomposed ReduceMean/Pow/Sqrt graph.
+- The blocks run at any input size: the input is zero-padded on the bottom/right to a multiple of 2**levels and
+  the output is cropped back, as the official ``check_image_size`` does.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from r2c.errors import R2CError
+
+
+class LayerNorm2d(nn.Module):
+    """Layer normalisation over the channels of each pixel of an NCHW tensor (biased variance, eps 1e-6).
+
+    Same maths as the official custom autograd Function; written as ``F.layer_norm`` on an NHWC view so that
+    autograd, autocast (layer_norm runs in fp32 under CUDA AMP) and the ONNX exporter all see a native op.
+    """
+
+    def __init__(self, channels: int, eps: float = 1e-6) -> None:
+        super().__init__()
+        self.channels = int(channels)
+        self.eps = float(eps)
+        self.weight = nn.Parameter(torch.ones(self.channels))
+        self.bias = nn.Parameter(torch.zeros(self.channels))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        # A channels_last tensor permuted to NHWC is already contiguous, so this costs no copy there.
+        y = F.layer_norm(x.permute(0, 2, 3, 1), (self.channels,), self.weight, self.bias, self.eps)
+        return y.permute(0, 3, 1, 2)
+
+
+class SimpleGate(nn.Module):
+    """Split the channels in two halves and multiply them: (N, 2C, H, W) -> (N, C, H, W)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x1, x2 = x.chunk(2, dim=1)
+        return x1 * x2
+
+
+class NAFBlock(nn.Module):
+    """The NAFNet block: a gated depthwise-conv branch with simplified channel attention, then a gated FFN.
+
+    ``beta`` and ``gamma`` scale the two residual branches and start at zero, so a fresh block is the identity.
+    Shape-preserving: (N, c, H, W) -> (N, c, H, W).
+    """
+
+    def __init__(self, c: int, dw_expand: int = 2, ffn_expand: int = 2, drop_out_rate: float = 0.0) -> None:
+        super().__init__()
+        dw = c * dw_expand
+        self.conv1 = nn.Conv2d(c, dw, 1, bias=True)
+        self.conv2 = nn.Conv2d(dw, dw, 3, padding=1, groups=dw, bias=True)
+        self.conv3 = nn.Conv2d(dw // 2, c, 1, bias=True)
+        # Simplified channel attention: global average pool + 1x1 conv, no non-linearity (as in the paper).
+        self.sca = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(dw // 2, dw // 2, 1, bias=True))
+        self.sg = SimpleGate()
+        ffn = c * ffn_expand
+        self.conv4 = nn.Conv2d(c, ffn, 1, bias=True)
+        self.conv5 = nn.Conv2d(ffn // 2, c, 1, bias=True)
+        self.norm1 = LayerNorm2d(c)
+        self.norm2 = LayerNorm2d(c)
+        self.dropout1 = nn.Dropout(drop_out_rate) if drop_out_rate > 0 else nn.Identity()
+        self.dropout2 = nn.Dropout(drop_out_rate) if drop_out_rate > 0 else nn.Identity()
+        self.beta = nn.Parameter(torch.zeros((1, c, 1, 1)))
+        self.gamma = nn.Parameter(torch.zeros((1, c, 1, 1)))
+
+    def forward(self, inp: torch.Tensor) -> torch.Tensor:
+        x = self.conv2(self.conv1(self.norm1(inp)))
+        x = self.sg(x)
+        x = x * self.sca(x)
+        x = self.dropout1(self.conv3(x))
+        y = inp + x * self.beta
+        x = self.conv5(self.sg(self.conv4(self.norm2(y))))
+        return y + self.dropout2(x) * self.gamma
+
+
+@dataclass(frozen=True)
+class NAFNetConfig:
+    """Everything needed to rebuild a NAFNet: ``NAFNet(**asdict(config))``.
+
+    width: channels after ``intro`` (doubles at each encoder level).
+    enc_blocks / dec_blocks: NAFBlocks per encoder / decoder level (same length = number of levels L; the input is
+    padded to a multiple of 2**L). middle_blocks: blocks at 1/2**L resolution. img_channel: 3 for RGB.
+    """
+
+    width: int = 16
+    enc_blocks: tuple[int, ...] = (1, 1, 2)
+    middle_blocks: int = 2
+    dec_blocks: tuple[int, ...] = (1, 1, 1)
+    img_channel: int = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "enc_blocks", tuple(int(b) for b in self.enc_blocks))
+        object.__setattr__(self, "dec_blocks", tuple(int(b) for b in self.dec_blocks))
+        if len(self.enc_blocks) != len(self.dec_blocks):
+            raise R2CError(
+                f"NAFNet needs as many decoder levels as encoder levels, got enc_blocks={list(self.enc_blocks)} "
+                f"and dec_blocks={list(self.dec_blocks)}."
+            )
+        blocks = (*self.enc_blocks, *self.dec_blocks, self.middle_blocks)
+        if self.width < 1 or self.img_channel < 1 or any(b < 0 for b in blocks):
+            raise R2CError(f"invalid NAFNet configuration {self.to_dict()}: sizes must be positive.")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON/YAML-friendly dict (lists instead of tuples)."""
+        d = asdict(self)
+        d["enc_blocks"] = list(self.enc_blocks)
+        d["dec_blocks"] = list(self.dec_blocks)
+        return d
+
+
+# Named configurations. The four published ones are the NAFNet paper's SIDD (denoising) and GoPro (deblurring)
+# models; the r2c-* ones are this project's lightweight models for CPU and embedded use, where R2C runs once per
+# control step next to the VLA:
+# - r2c-lite: 3 levels, width 16, blocks (1,1,2)/2/(1,1,1), 0.44 M parameters. ~50-60 ms per 256x256 frame on a
+#   2-core CPU (FACTS.md), so it fits a control loop beside the policy, and it trains usefully on a CPU in an hour.
+#   The default and the shipped model (export/r2c-lite-libero.onnx).
+# - r2c-small: the SIDD layout at width 16 ([2,2,4,8]/12/[2,2,2,2], 7.3 M): a step up in capacity for a GPU-trained
+#   R2C that still runs at ~130-230 ms on a CPU.
+# - r2c-tiny: 2 levels, width 8; a few thousand parameters, for smoke tests and CI only (not a useful restorer).
+PRESETS: dict[str, NAFNetConfig] = {
+    "sidd-w32": NAFNetConfig(32, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
+    "sidd-w64": NAFNetConfig(64, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
+    "gopro-w32": NAFNetConfig(32, (1, 1, 1, 28), 1, (1, 1, 1, 1)),
+    "gopro-w64": NAFNetConfig(64, (1, 1, 1, 28), 1, (1, 1, 1, 1)),
+    "r2c-small": NAFNetConfig(16, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
+    "r2c-lite": NAFNetConfig(16, (1, 1, 2), 2, (1, 1, 1)),
+    "r2c-tiny": NAFNetConfig(8, (1, 1), 1, (1, 1)),
+}
+DEFAULT_PRESET = "r2c-lite"
+
+
+class NAFNet(nn.Module):
+    """NAFNet image restorer: float (N, C, H, W) -> (N, C, H, W), same size, any H and W.
+
+    Predicts a residual added to the input (global skip), so a fresh network returns its input unchanged. No
+    output clamp: callers clamp to [0, 1] for display and metrics, losses see the raw output.
+    """
+
+    def __init__(
+        self,
+        width: int = 16,
+        enc_blocks: Sequence[int] = (1, 1, 2),
+        middle_blocks: int = 2,
+        dec_blocks: Sequence[int] = (1, 1, 1),
+        img_channel: int = 3,
+    ) -> None:
+        super().__init__()
+        self.config = NAFNetConfig(width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel)
+        self.intro = nn.Conv2d(img_channel, width, 3, padding=1, bias=True)
+        self.ending = nn.Conv2d(width, img_channel, 3, padding=1, bias=True)
+        self.encoders = nn.ModuleList()
+        self.decoders = nn.ModuleList()
+        self.ups = nn.ModuleList()
+        self.downs = nn.ModuleList()
+        chan = width
+        for num in self.config.enc_blocks:
+            self.encoders.append(nn.Sequential(*[NAFBlock(chan) for _ in range(num)]))
+            self.downs.append(nn.Conv2d(chan, 2 * chan, 2, 2))
+            chan *= 2
+        self.middle_blks = nn.Sequential(*[NAFBlock(chan) for _ in range(middle_blocks)])
+        for num in self.config.dec_blocks:
+            self.ups.append(nn.Sequential(nn.Conv2d(chan, chan * 2, 1, bias=False), nn.PixelShuffle(2)))
+            chan //= 2
+            self.decoders.append(nn.Sequential(*[NAFBlock(chan) for _ in range(num)]))
+        self.padder_size = 2 ** len(self.encoders)
+
+    @classmethod
+    def from_preset(cls, name: str, **overrides: Any) -> NAFNet:
+        """Build a named configuration (see ``PRESETS``), optionally overriding some of its fields."""
+        return cls(**resolve_config(name, overrides).to_dict())
+
+    def forward(self, inp: torch.Tensor) -> torch.Tensor:
+        h, w = inp.shape[-2:]
+        x_in = self._pad(inp)
+        x = self.intro(x_in)
+        skips = []
+        for encoder, down in zip(self.encoders, self.downs, strict=True):
+            x = encoder(x)
+            skips.append(x)
+            x = down(x)
+        x = self.middle_blks(x)
+        for decoder, up, skip in zip(self.decoders, self.ups, reversed(skips), strict=True):
+            x = decoder(up(x) + skip)
+        x = self.ending(x) + x_in
+        return x[:, :, :h, :w]
+
+    def _pad(self, x: torch.Tensor) -> torch.Tensor:
+        # Zero padding on the bottom/right like the official check_image_size; (-n) % p is 0 when n fits already.
+        h, w = x.shape[-2:]
+        pad_h = (-h) % self.padder_size
+        pad_w = (-w) % self.padder_size
+        return F.pad(x, (0, pad_w, 0, pad_h))
+
+
+def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides: Mapping[str, Any] | None = None
+                   ) -> NAFNetConfig:
+    """Turn a preset name, a dict (optionally with a ``preset`` key plus field overrides) or a config into a config.
+
+    Unknown preset names and unknown keys raise R2CError with the valid choices.
+    """
+    if isinstance(net, NAFNetConfig):
+        base: dict[str, Any] = net.to_dict()
+        extra: dict[str, Any] = {}
+    elif net is None or isinstance(net, str):
+        base, extra = _preset_dict(net or DEFAULT_PRESET), {}
+    elif isinstance(net, Mapping):
+        extra = dict(net)
+        preset = extra.pop("preset", None)
+        # Without a preset, the dict must spell out the whole architecture (an empty dict means the default).
+        no_preset: dict[str, Any] = {} if extra else _preset_dict(DEFAULT_PRESET)
+        base = _preset_dict(preset) if preset is not None else no_preset
+    else:
+        raise R2CError(f"a NAFNet configuration must be a preset name or a mapping, got {type(net).__name__}.")
+    extra.update(overrides or {})
+    valid = {f.name for f in fields(NAFNetConfig)}
+    unknown = sorted(set(extra) - valid)
+    if unknown:
+        raise R2CError(f"unknown NAFNet option(s) {', '.join(unknown)}; valid: preset, {', '.join(sorted(valid))}.")
+    merged = {**base, **extra}
+    missing = sorted(valid - set(merged) - {"img_channel"})
+    if missing:
+        raise R2CError(f"NAFNet configuration without a preset needs {', '.join(missing)}.")
+    return NAFNetConfig(**merged)
+
+
+def preset_name(config: NAFNetConfig) -> str | None:
+    """The preset whose configuration equals ``config`` exactly, else None."""
+    return next((name for name, cfg in PRESETS.items() if cfg == config), None)
+
+
+def build_nafnet(net: str | Mapping[str, Any] | NAFNetConfig | None = None) -> NAFNet:
+    """Build a NAFNet from a preset name, a ``{"preset": ..., <field>: ...}`` dict or a config."""
+    return NAFNet(**resolve_config(net).to_dict())
+
+
+def _preset_dict(name: str) -> dict[str, Any]:
+    if name not in PRESETS:
+        raise R2CError(f"unknown NAFNet preset '{name}'; choose one of: {', '.join(PRESETS)}.")
+    return PRESETS[name].to_dict()

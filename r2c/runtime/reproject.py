@@ -1,0 +1,334 @@
+"""RGB-D forward reprojection to another camera: the paper's equation 1, with a z-buffer and crack closing.
+
+Every source pixel u with valid depth is lifted to ``X_s = D_s(u) K_s^-1 [u, v, 1]^T``, moved to the destination
+camera with ``X_0 = R X_s + t`` (``T_dst_src = [R | t]``) and projected with ``v = pi(K_0 X_0)``. Points are
+splatted to their nearest destination pixel; where several land on one pixel the nearest surface wins.
+
+Two passes, numpy and OpenCV only (no torch, no compiled code of our own):
+
+1. Point splat with an exact z-buffer. Each point carries one int64 key, ``float32 depth bits << 32 | source
+   index``; positive float32 values order like their bit patterns, so one ``np.minimum.at`` per destination pixel
+   keeps the nearest point and, on exact ties, the lowest source index (deterministic; no reliance on the order
+   of duplicate writes).
+2. Crack closing. Where the destination view magnifies the source, neighbouring source pixels land more than
+   one pixel apart and a one-pixel splat leaves cracks, through which farther surfaces also show. A pixel is
+   rewritten from a pair of pixels on opposite sides of it (left/right, then up/down; gaps up to ``max_gap``
+   wide) only when the pair lies on one surface (their depths agree within ``depth_tolerance``) and that surface
+   is nearer than what the pixel holds (holes hold +inf). A silhouette therefore never grows: just outside a
+   foreground edge the opposite pair is foreground on one side and background on the other, which disagree.
+   Disocclusions and out-of-view regions stay holes (``valid`` False): the restorer's job.
+
+Geometry that depends only on the calibration (rays per source pixel, premultiplied by ``K_dst R``) is cached,
+so a robot with a fixed calibration pays for it once.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from r2c.errors import R2CError
+
+_EMPTY = np.iinfo(np.int64).max
+# Points closer than this to the destination camera's centre (metres, along its axis) are dropped: they would
+# project to huge coordinates and are behind any real lens anyway.
+_NEAR = 1e-4
+# Which int32 half of an int64 is the high word.
+_HIGH = 1 if np.little_endian else 0
+
+
+@dataclass(frozen=True)
+class Reprojection:
+    """The re-rendered destination view.
+
+    Attributes:
+        image: uint8 (H', W', 3) RGB; pixels with no surface are black (0, 0, 0).
+        valid: bool (H', W'); True where a surface was rendered (splatted or crack-closed).
+        depth: float32 (H', W'); z-depth in metres in the destination camera, 0 where ``valid`` is False.
+        filled: bool (H', W'); True where crack closing (not a splatted point) supplied the pixel.
+    """
+
+    image: np.ndarray
+    valid: np.ndarray
+    depth: np.ndarray
+    filled: np.ndarray
+
+    @property
+    def hole_fraction(self) -> float:
+        """Share of destination pixels with no surface, in [0, 1]."""
+        return 1.0 - float(np.count_nonzero(self.valid)) / self.valid.size
+
+
+# ----------------------------------------------------------------------------------------------- validation
+
+
+def _check_matrix(name: str, m: object, shape: tuple[int, int]) -> np.ndarray:
+    arr = np.asarray(m, dtype=np.float64)
+    if arr.shape != shape:
+        raise R2CError(f"{name} must be a {shape[0]}x{shape[1]} matrix, got shape {arr.shape}.")
+    if not np.all(np.isfinite(arr)):
+        raise R2CError(f"{name} contains NaN or infinite values.")
+    return arr
+
+
+def _check_intrinsics(name: str, k: object) -> np.ndarray:
+    arr = _check_matrix(name, k, (3, 3))
+    if arr[0, 0] <= 0 or arr[1, 1] <= 0 or not np.allclose(arr[2], (0.0, 0.0, 1.0)) or arr[1, 0] != 0:
+        raise R2CError(
+            f"{name} must be a pinhole intrinsic matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0."
+        )
+    return arr
+
+
+def _check_pose(t: object) -> np.ndarray:
+    arr = _check_matrix("T_dst_src", t, (4, 4))
+    rot = arr[:3, :3]
+    if not np.allclose(arr[3], (0.0, 0.0, 0.0, 1.0)) or not np.allclose(rot @ rot.T, np.eye(3), atol=1e-5):
+        raise R2CError("T_dst_src must be a rigid 4x4 transform: orthonormal rotation, last row [0, 0, 0, 1].")
+    if np.linalg.det(rot) < 0:
+        raise R2CError("T_dst_src has a reflection (rotation determinant -1); it must be a proper rigid transform.")
+    return arr
+
+
+def _check_size(dst_size: object) -> tuple[int, int]:
+    try:
+        h, w = (int(x) for x in dst_size)  # type: ignore[union-attr]
+        ok = all(float(x) == int(x) for x in dst_size)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        ok = False
+    if not ok or h < 1 or w < 1:
+        raise R2CError(f"dst_size must be (height, width) with two positive integers, got {dst_size!r}.")
+    if (h + 2) * (w + 2) >= 2**31:
+        raise R2CError(f"dst_size {h}x{w} is too large to re-render.")
+    return h, w
+
+
+def _check_images(rgb: object, depth: object) -> tuple[np.ndarray, np.ndarray]:
+    if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        desc = f"{rgb.dtype} array of shape {rgb.shape}" if isinstance(rgb, np.ndarray) else type(rgb).__name__
+        raise R2CError(f"rgb must be a uint8 array of shape (H, W, 3), got {desc}.")
+    if not isinstance(depth, np.ndarray) or depth.dtype.kind != "f":
+        desc = str(depth.dtype) if isinstance(depth, np.ndarray) else type(depth).__name__
+        raise R2CError(f"depth must be a float array in metres (convert millimetres with depth / 1000), got {desc}.")
+    if depth.ndim == 3 and depth.shape[2] == 1:
+        depth = depth[:, :, 0]
+    if depth.shape != rgb.shape[:2]:
+        raise R2CError(f"depth has shape {depth.shape} but rgb is {rgb.shape[:2]}; they must be aligned (H, W).")
+    if rgb.shape[0] * rgb.shape[1] >= 2**31:
+        raise R2CError(f"source image {rgb.shape[0]}x{rgb.shape[1]} is too large to re-render.")
+    return np.ascontiguousarray(rgb), np.ascontiguousarray(depth, dtype=np.float32)
+
+
+# ----------------------------------------------------------------------------------------------- geometry cache
+
+
+@dataclass(frozen=True)
+class _Projector:
+    """Per-calibration constants: ``p = z * a + b`` gives the destination (u + s, v + s, z) numerators.
+
+    ``a`` is (3, H, W) float32: ``K_dst R K_src^-1 [u, v, 1]^T`` per source pixel, with the rows for u and v
+    shifted by ``s = pad + 0.5`` so that truncating ``p[0] / p[2]`` lands directly on a column of a destination
+    buffer padded by ``pad`` pixels on every side (pixel centres at integers; the pad catches what falls outside).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+    src_index: np.ndarray  # int32 (H*W,), the low word of the z-buffer key
+
+
+_CACHE: OrderedDict[bytes, _Projector] = OrderedDict()
+_CACHE_SIZE = 4
+_CACHE_LOCK = threading.Lock()
+
+
+def _projector(
+    k_src: np.ndarray, k_dst: np.ndarray, pose: np.ndarray, src_hw: tuple[int, int], pad: int
+) -> _Projector:
+    key = b"".join(
+        (k_src.tobytes(), k_dst.tobytes(), pose.tobytes(), np.asarray((*src_hw, pad), np.int64).tobytes())
+    )
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            _CACHE.move_to_end(key)
+            return hit
+    h, w = src_hw
+    m = k_dst @ pose[:3, :3] @ np.linalg.inv(k_src)
+    b = k_dst @ pose[:3, 3]
+    s = pad + 0.5
+    shift = np.array([[1, 0, s], [0, 1, s], [0, 0, 1]])  # (u, v) -> (u + s, v + s) in homogeneous form
+    m, b = shift @ m, shift @ b
+    us = np.arange(w, dtype=np.float64)
+    vs = np.arange(h, dtype=np.float64)[:, None]
+    a = np.empty((3, h, w), np.float32)
+    for i in range(3):
+        a[i] = m[i, 0] * us + (m[i, 1] * vs + m[i, 2])
+    proj = _Projector(a=a, b=b.astype(np.float32), src_index=np.arange(h * w, dtype=np.int32))
+    with _CACHE_LOCK:
+        _CACHE[key] = proj
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return proj
+
+
+# ----------------------------------------------------------------------------------------------- passes
+
+
+def _splat(
+    rgb: np.ndarray, depth: np.ndarray, proj: _Projector, dst_hw: tuple[int, int], pad: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Z-buffered one-pixel splat into a destination buffer padded by ``pad`` pixels on every side.
+
+    Returns ``z`` float32 (H'+2p, W'+2p), +inf where empty (the pad is always empty), and ``colour`` uint32
+    (H'+2p, W'+2p), RGBA bytes packed, 0 where empty.
+    """
+    hd, wd = dst_hw
+    hp, wp = hd + 2 * pad, wd + 2 * pad
+    a, b = proj.a, proj.b
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        zd = depth * a[2]
+        zd += b[2]
+        inv = np.reciprocal(zd)
+        col = depth * a[0]
+        col += b[0]
+        col *= inv
+        row = depth * a[1]
+        row += b[1]
+        row *= inv
+        # Truncation = floor here because anything below `pad` is out of view and lands in the pad anyway;
+        # NaN and overflowing values cast to INT_MIN and end up in the pad too.
+        ci = col.astype(np.int32)
+        ri = row.astype(np.int32)
+    np.clip(ci, 0, wp - 1, out=ci)
+    np.clip(ri, 0, hp - 1, out=ri)
+    ri *= wp
+    ri += ci
+    # Invalid source depth (<= 0, NaN, inf) or points behind/at the destination camera go to pad pixel 0.
+    ok = depth > 0
+    ok &= depth < np.inf
+    ok &= zd > _NEAR
+    pix = np.where(ok, ri, 0).ravel()
+
+    # key = float32 depth bits (high word) | source index (low word), built through an int32 view.
+    keys = np.empty(depth.size, np.int64)
+    words = keys.view(np.int32).reshape(-1, 2)
+    words[:, _HIGH] = zd.view(np.int32).ravel()
+    words[:, 1 - _HIGH] = proj.src_index
+    zbuf = np.full(hp * wp, _EMPTY, np.int64)
+    np.minimum.at(zbuf, pix, keys)
+    zbuf = zbuf.reshape(hp, wp)
+    if pad:  # the pad holds out-of-view and invalid points: empty it
+        zbuf[:pad] = _EMPTY
+        zbuf[-pad:] = _EMPTY
+        zbuf[:, :pad] = _EMPTY
+        zbuf[:, -pad:] = _EMPTY
+
+    empty = zbuf == _EMPTY
+    z = (zbuf >> 32).astype(np.int32).view(np.float32)
+    z[empty] = np.inf
+    src = zbuf.astype(np.int32)  # keeps the low word: the winning source index (-1 where empty)
+    rgba = np.empty(depth.size + 1, np.uint32)
+    rgba[-1] = 0  # index -1 (empty pixels) reads this black pixel
+    rgba8 = rgba[:-1].view(np.uint8).reshape(*depth.shape, 4)
+    rgba8[..., :3] = rgb
+    rgba8[..., 3] = 255
+    colour = rgba[src]
+    return z, colour
+
+
+def _close_cracks(z: np.ndarray, colour: np.ndarray, pad: int, max_gap: int, tol: float) -> np.ndarray:
+    """Depth-tested crack closing, in place on buffers padded by ``pad >= max_gap``; returns what it rewrote.
+
+    For each direction (rows, then columns) and each pair of offsets (i, j) with i + j - 1 <= max_gap, a pixel
+    takes the surface of the pixels i before and j after it when both agree within ``tol`` (relative) and that
+    surface is nearer than the pixel's own by more than ``tol``. The new depth is the farther of the pair (the
+    conservative choice) and the colour is the neighbour nearer in position (the first one on a tie).
+    Returns a bool mask over the unpadded image.
+    """
+    hp, wp = z.shape
+    hd, wd = hp - 2 * pad, wp - 2 * pad
+    zc = z[pad : pad + hd, pad : pad + wd]
+    cc = colour[pad : pad + hd, pad : pad + wd]
+    filled = np.zeros((hd, wd), bool)
+    pairs = [(i, j) for i in range(1, max_gap + 1) for j in range(1, max_gap + 1) if i + j - 1 <= max_gap]
+    grow = np.float32(1.0 + tol)
+    for dy, dx in ((0, 1), (1, 0)):
+        for i, j in pairs:
+            sa = np.s_[pad - i * dy : pad - i * dy + hd, pad - i * dx : pad - i * dx + wd]
+            sb = np.s_[pad + j * dy : pad + j * dy + hd, pad + j * dx : pad + j * dx + wd]
+            za, zb = z[sa], z[sb]
+            far = np.maximum(za, zb)
+            near = np.minimum(za, zb)
+            near *= grow
+            upd = far <= near  # one surface: the pair agrees within tol (inf, inf -> False)
+            np.multiply(far, grow, out=near)
+            upd &= near < zc  # and it lies in front of what the pixel holds (holes hold inf)
+            np.copyto(zc, far, where=upd)
+            np.copyto(cc, colour[sa] if i <= j else colour[sb], where=upd)
+            filled |= upd
+    return filled
+
+
+# ----------------------------------------------------------------------------------------------- public
+
+
+def reproject(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K_src: np.ndarray,
+    K_dst: np.ndarray,
+    T_dst_src: np.ndarray,
+    dst_size: tuple[int, int],
+    *,
+    max_gap: int = 2,
+    depth_tolerance: float = 0.03,
+) -> Reprojection:
+    """Re-render an RGB-D image from the source camera into the destination camera (paper eq. 1).
+
+    Args:
+        rgb: uint8 (H, W, 3) RGB image of the source (shifted) camera.
+        depth: float (H, W) or (H, W, 1) z-depth in metres aligned with ``rgb``; values <= 0, NaN or inf are
+            invalid and ignored. Converted to float32.
+        K_src: 3x3 pinhole intrinsics of the source camera (OpenCV convention, pixel centres at integers).
+        K_dst: 3x3 pinhole intrinsics of the destination (training) camera.
+        T_dst_src: 4x4 rigid transform taking source-camera points to destination-camera points (metres).
+        dst_size: ``(height, width)`` of the destination image in pixels (numpy order, like ``image.shape[:2]``).
+        max_gap: widest crack, in destination pixels, that crack closing bridges (0 disables it; the output is
+            then the plain one-pixel z-buffered splat).
+        depth_tolerance: relative depth agreement that makes two pixels one surface (0.03 = 3 %), and the margin
+            by which a surface must be nearer to cover a pixel during crack closing.
+
+    Returns:
+        :class:`Reprojection` with ``image`` uint8 (H', W', 3), ``valid`` bool (H', W'), ``depth`` float32
+        (H', W') in metres (0 where invalid) and ``filled`` bool (H', W').
+
+    Raises:
+        R2CError: on a wrong shape, dtype or non-finite/non-rigid calibration.
+    """
+    rgb, depth = _check_images(rgb, depth)
+    k_src = _check_intrinsics("K_src", K_src)
+    k_dst = _check_intrinsics("K_dst", K_dst)
+    pose = _check_pose(T_dst_src)
+    dst_hw = _check_size(dst_size)
+    if not isinstance(max_gap, int) or max_gap < 0:
+        raise R2CError(f"max_gap must be a non-negative integer, got {max_gap!r}.")
+    if not 0 < depth_tolerance < 1:
+        raise R2CError(f"depth_tolerance must be in (0, 1), got {depth_tolerance!r}.")
+
+    pad = max(1, max_gap)
+    proj = _projector(k_src, k_dst, pose, rgb.shape[:2], pad)
+    z, colour = _splat(rgb, depth, proj, dst_hw, pad)
+    filled = _close_cracks(z, colour, pad, max_gap, depth_tolerance) if max_gap else np.zeros(dst_hw, bool)
+    inner = np.s_[pad : pad + dst_hw[0], pad : pad + dst_hw[1]]
+    z = z[inner]
+    valid = z < np.inf
+    image = np.ascontiguousarray(colour[inner]).view(np.uint8).reshape(*dst_hw, 4)[..., :3]
+    return Reprojection(
+        image=np.ascontiguousarray(image),
+        valid=valid,
+        depth=np.where(valid, z, np.float32(0)),
+        filled=filled,
+    )
