@@ -39,7 +39,9 @@ def _find_last_checkpoint(run_dir: Path) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="r2c demo", description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="r2c demo", description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
     parser.add_argument("--dataset", type=Path, default=REPO_ROOT / "datasets/examples/libero-mini")
     parser.add_argument("--shifts", type=Path, default=REPO_ROOT / "datasets/examples/shifts-mini")
     parser.add_argument("--pairs", type=Path, default=REPO_ROOT / "datasets/examples-pairs")

@@ -116,12 +116,18 @@ def read_shard_index(root: Path, shard: str) -> list[dict[str, Any]]:
 
 
 def write_manifest(
-    root: Path, shards: Sequence[dict[str, Any]], build: dict[str, Any], source: dict[str, Any]
+    root: Path,
+    shards: Sequence[dict[str, Any]],
+    build: dict[str, Any],
+    source: dict[str, Any],
+    skipped: Sequence[dict[str, Any]] = (),
 ) -> None:
     """Write ``manifest.json`` last, which marks the store complete.
 
     shards: one dict per shard with at least ``name``, ``count``, ``episode_index`` and ``split``, in store order.
-    build: the build arguments (seed, severity, size, ...). source: dataset provenance (repo id, root, revision, camera).
+    build: the build arguments (seed, severity, size, ...).
+    source: dataset provenance (repo id, root, revision, camera).
+    skipped: episodes left out because they could not be read (``--on-error skip``), with the reason.
     """
     atomic_write_json(
         Path(root) / MANIFEST,
@@ -132,6 +138,7 @@ def write_manifest(
             "shards": list(shards),
             "build": build,
             "source": source,
+            "skipped": list(skipped),
         },
     )
 

@@ -28,14 +28,19 @@ import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from r2c.errors import R2CError
 
-_EMPTY = np.iinfo(np.int64).max
+# An empty z-buffer cell: high word = float32 +inf bits, low word = -1 (no source pixel). Every real point's key
+# (finite positive depth bits in the high word) is smaller.
+_EMPTY = np.int64((0x7F800000 << 32) | 0xFFFFFFFF)
 # Points closer than this to the destination camera's centre (metres, along its axis) are dropped: they would
 # project to huge coordinates and are behind any real lens anyway.
 _NEAR = 1e-4
+# Depths at or beyond this (metres) are treated as invalid: it keeps every projected coordinate finite.
+_FAR = 1e6
 # Which int32 half of an int64 is the high word.
 _HIGH = 1 if np.little_endian else 0
 
@@ -136,7 +141,7 @@ class _Projector:
 
     a: np.ndarray
     b: np.ndarray
-    src_index: np.ndarray  # int32 (H*W,), the low word of the z-buffer key
+    key_template: np.ndarray  # int64 (H*W,): the source index in the low word of each z-buffer key
 
 
 _CACHE: OrderedDict[bytes, _Projector] = OrderedDict()
@@ -166,7 +171,7 @@ def _projector(
     a = np.empty((3, h, w), np.float32)
     for i in range(3):
         a[i] = m[i, 0] * us + (m[i, 1] * vs + m[i, 2])
-    proj = _Projector(a=a, b=b.astype(np.float32), src_index=np.arange(h * w, dtype=np.int32))
+    proj = _Projector(a=a, b=b.astype(np.float32), key_template=np.arange(h * w, dtype=np.int64))
     with _CACHE_LOCK:
         _CACHE[key] = proj
         while len(_CACHE) > _CACHE_SIZE:
@@ -177,81 +182,118 @@ def _projector(
 # ----------------------------------------------------------------------------------------------- passes
 
 
-def _splat(
-    rgb: np.ndarray, depth: np.ndarray, proj: _Projector, dst_hw: tuple[int, int], pad: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Z-buffered one-pixel splat into a destination buffer padded by ``pad`` pixels on every side.
+class _Workspace:
+    """Scratch buffers for one (source size, destination size, pad), reused call after call.
 
-    Returns ``z`` float32 (H'+2p, W'+2p), +inf where empty (the pad is always empty), and ``colour`` uint32
-    (H'+2p, W'+2p), RGBA bytes packed, 0 where empty.
+    Fresh multi-megabyte arrays cost page faults on every call (more than the arithmetic at 640x480), so each
+    thread keeps its own set; nothing here is returned to the caller.
     """
-    hd, wd = dst_hw
-    hp, wp = hd + 2 * pad, wd + 2 * pad
+
+    def __init__(self, src_hw: tuple[int, int], dst_hw: tuple[int, int], pad: int) -> None:
+        n = src_hw[0] * src_hw[1]
+        hp, wp = dst_hw[0] + 2 * pad, dst_hw[1] + 2 * pad
+        self.zd = np.empty(src_hw, np.float32)
+        self.col = np.empty(src_hw, np.float32)
+        self.row = np.empty(src_hw, np.float32)
+        self.ci = np.empty(src_hw, np.intp)
+        self.pix = np.empty(src_hw, np.intp)
+        self.ok = np.empty(src_hw, bool)
+        self.okf = np.empty(src_hw, bool)
+        self.keys = np.empty(n, np.int64)
+        self.zbuf = np.empty((hp, wp), np.int64)
+        self.z = np.empty((hp, wp), np.float32)
+        self.rgba = np.empty(n + 1, np.uint32)
+        self.colour = np.empty((hp, wp), np.uint32)
+        self.far = np.empty(dst_hw, np.float32)
+        self.near = np.empty(dst_hw, np.float32)
+        self.upd = np.empty(dst_hw, bool)
+        self.tmp = np.empty(dst_hw, bool)
+
+
+_LOCAL = threading.local()
+
+
+def _workspace(src_hw: tuple[int, int], dst_hw: tuple[int, int], pad: int) -> _Workspace:
+    cache: dict[tuple[int, ...], _Workspace] = _LOCAL.__dict__.setdefault("workspaces", {})
+    key = (*src_hw, *dst_hw, pad)
+    ws = cache.get(key)
+    if ws is None:
+        if len(cache) >= _CACHE_SIZE:
+            cache.pop(next(iter(cache)))
+        ws = cache[key] = _Workspace(src_hw, dst_hw, pad)
+    return ws
+
+
+def _splat(rgb: np.ndarray, depth: np.ndarray, proj: _Projector, ws: _Workspace, pad: int) -> None:
+    """Z-buffered one-pixel splat into ``ws.z`` / ``ws.colour``, buffers padded by ``pad`` pixels on every side.
+
+    Leaves ``ws.z`` float32 (H'+2p, W'+2p) with +inf where empty (the pad is always empty) and ``ws.colour``
+    uint32 (H'+2p, W'+2p) with RGBA bytes packed, 0 where empty.
+    """
+    hp, wp = ws.z.shape
     a, b = proj.a, proj.b
+    zd, col, row, ci, pix, ok = ws.zd, ws.col, ws.row, ws.ci, ws.pix, ws.ok
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        zd = depth * a[2]
+        np.multiply(depth, a[2], out=zd)
         zd += b[2]
-        inv = np.reciprocal(zd)
-        col = depth * a[0]
+        np.multiply(depth, a[0], out=col)
         col += b[0]
-        col *= inv
-        row = depth * a[1]
+        col /= zd
+        np.multiply(depth, a[1], out=row)
         row += b[1]
-        row *= inv
-        # Truncation = floor here because anything below `pad` is out of view and lands in the pad anyway;
-        # NaN and overflowing values cast to INT_MIN and end up in the pad too.
-        ci = col.astype(np.int32)
-        ri = row.astype(np.int32)
-    np.clip(ci, 0, wp - 1, out=ci)
-    np.clip(ri, 0, hp - 1, out=ri)
-    ri *= wp
-    ri += ci
-    # Invalid source depth (<= 0, NaN, inf) or points behind/at the destination camera go to pad pixel 0.
-    ok = depth > 0
-    ok &= depth < np.inf
-    ok &= zd > _NEAR
-    pix = np.where(ok, ri, 0).ravel()
+        row /= zd
+        # Clamp into the padded buffer before the cast; the truncation is a floor for everything in view.
+        # NaN (only from invalid points, which are zeroed below) casts to INT_MIN and is harmless.
+        np.clip(col, 0, wp - 1, out=col)
+        np.clip(row, 0, hp - 1, out=row)
+        np.copyto(ci, col, casting="unsafe")
+        np.copyto(pix, row, casting="unsafe")
+    pix *= wp
+    pix += ci
+    # Invalid source depth (<= 0, NaN, inf, absurdly far) or points behind the destination camera: pad pixel 0.
+    np.greater(depth, 0, out=ok)
+    np.less(depth, _FAR, out=ws.okf)
+    ok &= ws.okf
+    np.greater(zd, _NEAR, out=ws.okf)
+    ok &= ws.okf
+    pix *= ok
 
-    # key = float32 depth bits (high word) | source index (low word), built through an int32 view.
-    keys = np.empty(depth.size, np.int64)
-    words = keys.view(np.int32).reshape(-1, 2)
-    words[:, _HIGH] = zd.view(np.int32).ravel()
-    words[:, 1 - _HIGH] = proj.src_index
-    zbuf = np.full(hp * wp, _EMPTY, np.int64)
-    np.minimum.at(zbuf, pix, keys)
-    zbuf = zbuf.reshape(hp, wp)
-    if pad:  # the pad holds out-of-view and invalid points: empty it
-        zbuf[:pad] = _EMPTY
-        zbuf[-pad:] = _EMPTY
-        zbuf[:, :pad] = _EMPTY
-        zbuf[:, -pad:] = _EMPTY
+    # key = float32 depth bits (high word) | source index (low word); the template already holds the index.
+    keys = ws.keys
+    np.copyto(keys, proj.key_template)
+    keys.view(np.int32).reshape(-1, 2)[:, _HIGH] = zd.view(np.int32).ravel()
+    zbuf = ws.zbuf
+    zbuf.fill(_EMPTY)
+    np.minimum.at(zbuf.reshape(-1), pix.reshape(-1), keys)
+    # The pad collected out-of-view and invalid points: empty it.
+    zbuf[:pad] = _EMPTY
+    zbuf[-pad:] = _EMPTY
+    zbuf[:, :pad] = _EMPTY
+    zbuf[:, -pad:] = _EMPTY
 
-    empty = zbuf == _EMPTY
-    z = (zbuf >> 32).astype(np.int32).view(np.float32)
-    z[empty] = np.inf
-    src = zbuf.astype(np.int32)  # keeps the low word: the winning source index (-1 where empty)
-    rgba = np.empty(depth.size + 1, np.uint32)
+    # _EMPTY's words are +inf (depth) and -1 (source index), so no masking is needed to decode.
+    words = zbuf.view(np.int32).reshape(hp, wp, 2)
+    np.copyto(ws.z.view(np.int32), words[..., _HIGH])
+    rgba = ws.rgba
     rgba[-1] = 0  # index -1 (empty pixels) reads this black pixel
-    rgba8 = rgba[:-1].view(np.uint8).reshape(*depth.shape, 4)
-    rgba8[..., :3] = rgb
-    rgba8[..., 3] = 255
-    colour = rgba[src]
-    return z, colour
+    cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA, dst=rgba[:-1].view(np.uint8).reshape(*depth.shape, 4))
+    np.take(rgba, words[..., 1 - _HIGH], out=ws.colour)
 
 
-def _close_cracks(z: np.ndarray, colour: np.ndarray, pad: int, max_gap: int, tol: float) -> np.ndarray:
-    """Depth-tested crack closing, in place on buffers padded by ``pad >= max_gap``; returns what it rewrote.
+def _close_cracks(ws: _Workspace, pad: int, max_gap: int, tol: float) -> np.ndarray:
+    """Depth-tested crack closing, in place on ``ws.z`` / ``ws.colour`` (padded by ``pad >= max_gap``).
 
     For each direction (rows, then columns) and each pair of offsets (i, j) with i + j - 1 <= max_gap, a pixel
     takes the surface of the pixels i before and j after it when both agree within ``tol`` (relative) and that
     surface is nearer than the pixel's own by more than ``tol``. The new depth is the farther of the pair (the
     conservative choice) and the colour is the neighbour nearer in position (the first one on a tie).
-    Returns a bool mask over the unpadded image.
+    Returns a new bool mask over the unpadded image: True where a pixel was rewritten.
     """
-    hp, wp = z.shape
-    hd, wd = hp - 2 * pad, wp - 2 * pad
+    z, colour = ws.z, ws.colour
+    hd, wd = ws.far.shape
     zc = z[pad : pad + hd, pad : pad + wd]
     cc = colour[pad : pad + hd, pad : pad + wd]
+    far, near, upd, tmp = ws.far, ws.near, ws.upd, ws.tmp
     filled = np.zeros((hd, wd), bool)
     pairs = [(i, j) for i in range(1, max_gap + 1) for j in range(1, max_gap + 1) if i + j - 1 <= max_gap]
     grow = np.float32(1.0 + tol)
@@ -260,12 +302,13 @@ def _close_cracks(z: np.ndarray, colour: np.ndarray, pad: int, max_gap: int, tol
             sa = np.s_[pad - i * dy : pad - i * dy + hd, pad - i * dx : pad - i * dx + wd]
             sb = np.s_[pad + j * dy : pad + j * dy + hd, pad + j * dx : pad + j * dx + wd]
             za, zb = z[sa], z[sb]
-            far = np.maximum(za, zb)
-            near = np.minimum(za, zb)
+            np.maximum(za, zb, out=far)
+            np.minimum(za, zb, out=near)
             near *= grow
-            upd = far <= near  # one surface: the pair agrees within tol (inf, inf -> False)
+            np.less_equal(far, near, out=upd)  # one surface: the pair agrees within tol (inf, inf -> False)
             np.multiply(far, grow, out=near)
-            upd &= near < zc  # and it lies in front of what the pixel holds (holes hold inf)
+            np.less(near, zc, out=tmp)  # and it lies in front of what the pixel holds (holes hold inf)
+            upd &= tmp
             np.copyto(zc, far, where=upd)
             np.copyto(cc, colour[sa] if i <= j else colour[sb], where=upd)
             filled |= upd
@@ -320,15 +363,14 @@ def reproject(
 
     pad = max(1, max_gap)
     proj = _projector(k_src, k_dst, pose, rgb.shape[:2], pad)
-    z, colour = _splat(rgb, depth, proj, dst_hw, pad)
-    filled = _close_cracks(z, colour, pad, max_gap, depth_tolerance) if max_gap else np.zeros(dst_hw, bool)
+    ws = _workspace(rgb.shape[:2], dst_hw, pad)
+    _splat(rgb, depth, proj, ws, pad)
+    filled = _close_cracks(ws, pad, max_gap, depth_tolerance) if max_gap else np.zeros(dst_hw, bool)
     inner = np.s_[pad : pad + dst_hw[0], pad : pad + dst_hw[1]]
-    z = z[inner]
+    z = ws.z[inner]
     valid = z < np.inf
-    image = np.ascontiguousarray(colour[inner]).view(np.uint8).reshape(*dst_hw, 4)[..., :3]
-    return Reprojection(
-        image=np.ascontiguousarray(image),
-        valid=valid,
-        depth=np.where(valid, z, np.float32(0)),
-        filled=filled,
-    )
+    # THRESH_TOZERO_INV keeps values <= the threshold and zeroes the rest: +inf (empty) -> 0.
+    _, depth_out = cv2.threshold(z, float(np.finfo(np.float32).max), 0.0, cv2.THRESH_TOZERO_INV)
+    rgba = ws.colour[inner].view(np.uint8).reshape(*dst_hw, 4)
+    image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+    return Reprojection(image=image, valid=valid, depth=depth_out, filled=filled)

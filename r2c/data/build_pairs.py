@@ -1,0 +1,486 @@
+"""`r2c build-pairs`: LeRobot demonstration frames -> a pair store of degraded inputs, targets and masks.
+
+How a build runs:
+
+1. plan (main process): open the dataset, choose the camera, sample each episode's frames, split whole episodes
+   into train/val from the seed, and keep the episodes of this machine's slice (``--num-shards/--shard-index``);
+2. build: one shard per episode, written by one worker process (``--workers``); a shard whose ``pairs.json``
+   exists is complete and skipped, a partial one is deleted and rebuilt. Each pair's RNG is a function of
+   (seed, episode, frame) only, so the bytes do not depend on the worker count or order;
+3. finish: whichever run finds every episode of the dataset done (built or skipped) writes ``skipped.json``,
+   ``preview.png`` and, last, ``manifest.json``, the marker of a complete store.
+
+``DIR/build.json`` holds the arguments that decide the store's content; a rerun (or another machine of the same
+job array) with different ones is refused, so a store is never a mix of two builds.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue as queue_module
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.data import pair_store
+from r2c.data.degrade import AppendixConfig, config_record, degrade_appendix, pair_rng
+from r2c.data.lerobot_source import EpisodeReadError, EpisodeSource, open_source, read_frames, sample_frame_indices
+from r2c.data.pair_store import Pair, ShardWriter, read_png, read_shard_index, shard_complete, shard_dir
+from r2c.data.preview import pick_evenly, preview_grid
+from r2c.errors import R2CError
+
+BUILD_FILE = "build.json"
+SKIPPED_FILE = "skipped.json"
+PREVIEW_FILE = "preview.png"
+SKIP_DIR = "skips"  # one marker per skipped episode, so machines of a job array can merge their skips
+DEGRADATIONS = ("appendix", "geometric", "mix")
+# RNG streams (the fourth seed word) kept apart so adding a draw in one place never shifts another.
+_STREAM_SPLIT = 1
+_STREAM_CHOICE = 2
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Arguments of one build-pairs run (the CLI flags, same names)."""
+
+    out: Path
+    repo_id: str | None = None
+    root: str | None = None
+    camera: str | None = None
+    stride: int = 1
+    max_frames: int | None = None
+    size: tuple[int, int] | None = None
+    severity: tuple[float, float] = (0.1, 1.0)
+    val_fraction: float = 0.1
+    seed: int = 0
+    workers: int = 1
+    on_error: str = "fail"
+    num_shards: int = 1
+    shard_index: int = 0
+    degradation: str = "appendix"
+    appendix: AppendixConfig = field(default_factory=AppendixConfig)
+    preview_pairs: int = 6
+    progress: bool = True
+
+    def validate(self) -> None:
+        """Raise R2CError (one sentence) for values no build can use."""
+        if self.stride < 1:
+            raise R2CError(f"--stride must be at least 1, got {self.stride}.")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise R2CError(f"--max-frames must be at least 1, got {self.max_frames}.")
+        if self.size is not None and (len(self.size) != 2 or min(self.size) < 8 or max(self.size) > 8192):
+            raise R2CError(f"--size takes H W between 8 and 8192 pixels, got {' '.join(map(str, self.size))}.")
+        lo, hi = self.severity
+        if not (0.0 <= lo <= hi <= 1.0):
+            raise R2CError(f"--severity takes LO HI with 0 <= LO <= HI <= 1, got {lo:g} {hi:g}.")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise R2CError(f"--val-fraction must lie in [0, 1), got {self.val_fraction:g}.")
+        if self.workers < 1:
+            raise R2CError(f"--workers must be at least 1, got {self.workers}.")
+        if self.on_error not in ("fail", "skip"):
+            raise R2CError(f"--on-error takes fail or skip, got {self.on_error}.")
+        if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
+            raise R2CError(
+                f"--shard-index must lie in [0, --num-shards), got {self.shard_index} of {self.num_shards}."
+            )
+        if self.degradation not in DEGRADATIONS:
+            raise R2CError(f"--degradation takes one of {', '.join(DEGRADATIONS)}, got {self.degradation}.")
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    """One episode's work: picklable, sent to a worker process."""
+
+    out: str
+    shard: str
+    split: str
+    source: EpisodeSource
+    frame_indices: tuple[int, ...]
+    size: tuple[int, int] | None
+    severity: tuple[float, float]
+    seed: int
+    degradation: str
+    appendix: AppendixConfig
+    provenance: dict[str, Any]
+
+
+@dataclass
+class BuildReport:
+    """What a run did. ``complete`` is True when the store's manifest exists after the run."""
+
+    out: Path
+    built: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    frames: int = 0
+    seconds: float = 0.0
+    complete: bool = False
+    num_pairs: int = 0
+    missing_episodes: int = 0
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.frames / self.seconds if self.seconds > 0 else 0.0
+
+
+def shard_name(episode_index: int) -> str:
+    return f"episode_{episode_index:06d}"
+
+
+def split_episodes(episodes: Sequence[int], val_fraction: float, seed: int) -> dict[int, str]:
+    """Assign whole episodes to "train" or "val": a seeded permutation, the first ``round(f * n)`` go to val
+    (at least one when f > 0 and there are two or more episodes, never all)."""
+    episodes = sorted(int(e) for e in episodes)
+    n = len(episodes)
+    n_val = round(val_fraction * n)
+    if val_fraction > 0 and n >= 2:
+        n_val = min(max(n_val, 1), n - 1)
+    order = np.random.default_rng([int(seed), 0, 0, _STREAM_SPLIT]).permutation(n)
+    val = {episodes[i] for i in order[:n_val]}
+    return {e: ("val" if e in val else "train") for e in episodes}
+
+
+def slice_episodes(episodes: Sequence[int], num_shards: int, shard_index: int) -> list[int]:
+    """This machine's episodes of a job array: every ``num_shards``-th of the sorted list, from ``shard_index``."""
+    return sorted(int(e) for e in episodes)[shard_index::num_shards]
+
+
+# Worker side -------------------------------------------------------------------------------------------------
+_progress_queue: Any = None
+
+
+def _init_worker(progress_queue: Any) -> None:
+    """Worker start-up: one thread for each library (the workers are the parallelism) and the progress queue."""
+    global _progress_queue
+    _progress_queue = progress_queue
+    import cv2
+
+    cv2.setNumThreads(1)
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # torch only comes in through LeRobot's decoder
+        pass
+
+
+def _report_progress(frames: int) -> None:
+    if _progress_queue is not None and frames:
+        _progress_queue.put(frames)
+
+
+def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Build one episode's shard and return its manifest entry (name, count, episode_index, split).
+
+    Reads the episode's frames, degrades each with its own RNG and writes the pairs, then the shard index.
+    A partial shard left by a killed run is removed first. Raises EpisodeReadError when the episode cannot be
+    read (the partial shard is removed then too).
+    """
+    report = progress or _report_progress
+    out = Path(task.out)
+    folder = shard_dir(out, task.shard)
+    if folder.exists():
+        shutil.rmtree(folder)
+    writer = ShardWriter(out, task.shard)
+    source = task.source
+    pending = 0
+    try:
+        for frame_index, target in read_frames(source, task.frame_indices, task.size):
+            rng = pair_rng(task.seed, source.episode_index, frame_index)
+            result = degrade_appendix(target, rng, task.severity, task.appendix)
+            meta = {
+                "split": task.split,
+                "episode_index": source.episode_index,
+                "frame_index": int(frame_index),
+                "timestamp": round(frame_index / source.fps, 6),
+                "seed": task.seed,
+                "rng": [task.seed, source.episode_index, int(frame_index)],
+                **task.provenance,
+                **result.params,
+            }
+            writer.add(Pair(result.image, target, result.mask, meta))
+            pending += 1
+            if pending >= 4:
+                report(pending)
+                pending = 0
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    rows = writer.close()
+    report(pending)
+    return {"name": task.shard, "count": len(rows), "episode_index": source.episode_index, "split": task.split}
+
+
+# Main side ---------------------------------------------------------------------------------------------------
+def _identity(config: BuildConfig, provenance: dict[str, Any]) -> dict[str, Any]:
+    """The arguments and dataset facts that decide the store's bytes (not workers, slice or on-error)."""
+    return {
+        "format": pair_store.FORMAT,
+        "format_version": pair_store.FORMAT_VERSION,
+        "dataset": {
+            k: provenance[k] for k in ("repo_id", "codebase_version", "camera", "fps", "total_episodes", "total_frames")
+        },
+        "stride": config.stride,
+        "max_frames": config.max_frames,
+        "size": list(config.size) if config.size else None,
+        "severity": list(config.severity),
+        "val_fraction": config.val_fraction,
+        "seed": config.seed,
+        "degradation": config.degradation,
+        "appendix": config_record(config.appendix),
+    }
+
+
+def _check_out(out: Path, identity: dict[str, Any]) -> None:
+    """Refuse an --out that holds something else; record the identity for later runs and other machines."""
+    build_path = out / BUILD_FILE
+    if build_path.is_file():
+        import json
+
+        try:
+            previous = json.loads(build_path.read_text())
+        except json.JSONDecodeError:
+            previous = None
+        if previous != identity:
+            changed = sorted(k for k in identity if previous is None or previous.get(k) != identity[k])
+            raise R2CError(
+                f"{out} holds a pair store built with different arguments ({', '.join(changed) or 'unknown'}); "
+                "choose a new --out or delete it."
+            )
+        return
+    if out.exists() and not out.is_dir():
+        raise R2CError(f"--out {out} exists and is not a folder.")
+    if out.is_dir() and any(p.name != pair_store.MANIFEST for p in out.iterdir() if not p.name.startswith(".")):
+        raise R2CError(f"--out {out} is not empty and is not a pair store; choose an empty or new folder.")
+    atomic_write_json(build_path, identity)
+
+
+def _skip_marker(out: Path, shard: str) -> Path:
+    return out / SKIP_DIR / f"{shard}.json"
+
+
+def _run_tasks(
+    tasks: Sequence[ShardTask], config: BuildConfig, on_done: Callable[[ShardTask, dict | None, Exception | None], None]
+) -> None:
+    """Run the shard tasks in-process (one worker) or in a process pool, with a frames/s progress bar."""
+    from tqdm import tqdm
+
+    total = sum(len(t.frame_indices) for t in tasks)
+    bar = tqdm(total=total, unit=" frames", desc="build-pairs", disable=not config.progress, dynamic_ncols=True)
+    try:
+        if config.workers == 1 or len(tasks) <= 1:
+            _run_inline(tasks, bar, on_done)
+        else:
+            _run_pool(tasks, config.workers, bar, on_done)
+    finally:
+        bar.close()
+
+
+def _run_inline(tasks: Sequence[ShardTask], bar: Any, on_done: Callable) -> None:
+    import cv2
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # same per-library threading as a pool worker
+    try:
+        for task in tasks:
+            try:
+                entry = build_shard(task, progress=bar.update)
+            except EpisodeReadError as err:
+                on_done(task, None, err)
+                continue
+            on_done(task, entry, None)
+    finally:
+        cv2.setNumThreads(threads)
+
+
+def _pool_context() -> mp.context.BaseContext:
+    """forkserver where the platform has it (workers fork from a clean server that imported the heavy modules
+    once), else spawn; never plain fork from a process that may hold threads."""
+    if "forkserver" in mp.get_all_start_methods():
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["r2c.data.build_pairs", "lerobot.datasets.video_utils"])
+        return ctx
+    return mp.get_context("spawn")
+
+
+def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Callable) -> None:
+    ctx = _pool_context()
+    progress = ctx.Queue()
+    # Longest episodes first, so one long episode does not finish alone at the end.
+    ordered = sorted(tasks, key=lambda t: -len(t.frame_indices))
+    with ProcessPoolExecutor(
+        max_workers=min(workers, len(tasks)), mp_context=ctx, initializer=_init_worker, initargs=(progress,)
+    ) as pool:
+        futures: dict[Future, ShardTask] = {pool.submit(build_shard, t): t for t in ordered}
+        pending = set(futures)
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                _drain(progress, bar)
+                for future in sorted(done, key=lambda f: futures[f].shard):
+                    err = future.exception()
+                    if err is not None and not isinstance(err, EpisodeReadError):
+                        raise err
+                    on_done(futures[future], future.result() if err is None else None, err)
+        except BaseException:
+            for future in pending:
+                future.cancel()
+            raise
+        finally:
+            _drain(progress, bar)
+
+
+def _drain(progress: Any, bar: Any) -> None:
+    while True:
+        try:
+            bar.update(progress.get_nowait())
+        except queue_module.Empty:
+            return
+
+
+def build_pairs(config: BuildConfig) -> BuildReport:
+    """Build (or finish) the pair store ``config.out``; see the module docstring for the steps.
+
+    Returns a report of this run. Raises R2CError for bad arguments, an unreadable dataset, or, with
+    ``on_error="fail"``, the first unreadable episode (named with its file).
+    """
+    config.validate()
+    started = time.perf_counter()
+    out = Path(config.out).expanduser().resolve()
+    source = open_source(config.repo_id, config.root)
+    camera = source.resolve_camera(config.camera)
+    size = (int(config.size[0]), int(config.size[1])) if config.size else None
+    provenance = source.provenance(camera.key)
+    identity = _identity(config, provenance)
+    _check_out(out, identity)
+    report = BuildReport(out=out)
+
+    episodes = source.episode_indices
+    splits = split_episodes(episodes, config.val_fraction, config.seed)
+    mine = slice_episodes(episodes, config.num_shards, config.shard_index)
+    # Episodes without frames make no shard; every machine of a job array sees the same list.
+    empty = {e for e in episodes if source.episode_length(e) == 0}
+    pair_provenance = {k: provenance[k] for k in ("repo_id", "revision", "camera")}
+    tasks: list[ShardTask] = []
+    for episode in mine:
+        name = shard_name(episode)
+        if episode in empty:
+            continue
+        if shard_complete(out, name):
+            report.reused.append(name)
+            continue
+        frames = sample_frame_indices(source.episode_length(episode), config.stride, config.max_frames)
+        tasks.append(
+            ShardTask(
+                out=str(out),
+                shard=name,
+                split=splits[episode],
+                source=source.episode_source(episode, camera),
+                frame_indices=tuple(frames),
+                size=size,
+                severity=tuple(config.severity),
+                seed=config.seed,
+                degradation=config.degradation,
+                appendix=config.appendix,
+                provenance=pair_provenance,
+            )
+        )
+    source.ensure_local([t.source for t in tasks])
+
+    def on_done(task: ShardTask, entry: dict | None, err: Exception | None) -> None:
+        marker = _skip_marker(out, task.shard)
+        if err is None:
+            assert entry is not None
+            report.built.append(task.shard)
+            report.frames += entry["count"]
+            marker.unlink(missing_ok=True)
+            return
+        assert isinstance(err, EpisodeReadError)
+        if config.on_error == "fail":
+            raise R2CError(f"{err}; rerun with --on-error skip to leave unreadable episodes out.") from err
+        record = {"episode_index": err.episode_index, "file": err.file, "reason": err.reason, "shard": task.shard}
+        atomic_write_json(marker, record)
+        report.skipped.append(record)
+
+    _run_tasks(tasks, config, on_done)
+    _finish(out, [e for e in episodes if e not in empty], splits, identity, provenance, config, report)
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _finish(
+    out: Path,
+    episodes: Sequence[int],
+    splits: dict[int, str],
+    identity: dict[str, Any],
+    provenance: dict[str, Any],
+    config: BuildConfig,
+    report: BuildReport,
+) -> None:
+    """Write skipped.json, preview.png and manifest.json when every episode of the dataset is done."""
+    import json
+
+    shards: list[dict[str, Any]] = []
+    skipped: list[dict[str, Any]] = []
+    missing = 0
+    for episode in sorted(episodes):
+        name = shard_name(episode)
+        if shard_complete(out, name):
+            rows = read_shard_index(out, name)
+            if rows:
+                shards.append({"name": name, "count": len(rows), "episode_index": episode, "split": splits[episode]})
+        elif _skip_marker(out, name).is_file():
+            skipped.append(json.loads(_skip_marker(out, name).read_text()))
+        else:
+            missing += 1
+    report.missing_episodes = missing
+    if missing:
+        return
+    if skipped:
+        atomic_write_json(out / SKIPPED_FILE, {"skipped": skipped})
+    else:
+        (out / SKIPPED_FILE).unlink(missing_ok=True)
+    if shards:
+        _write_preview(out, shards, config.preview_pairs)
+    build = {**identity, "source": provenance}
+    pair_store.write_manifest(out, shards, build, provenance, skipped)
+    report.complete = True
+    report.num_pairs = sum(s["count"] for s in shards)
+
+
+def _write_preview(out: Path, shards: Sequence[dict[str, Any]], wanted: int) -> None:
+    """preview.png: ``wanted`` pairs spread over the store (deterministic), input | target | mask."""
+    flat: list[tuple[str, str]] = []
+    for shard in shards:
+        flat.extend((shard["name"], row["file"]) for row in read_shard_index(out, shard["name"]))
+    triples = []
+    for i in pick_evenly(len(flat), wanted):
+        name, stem = flat[i]
+        folder = shard_dir(out, name)
+        triples.append(
+            (
+                read_png(folder / f"{stem}.input.png", color=True),
+                read_png(folder / f"{stem}.target.png", color=True),
+                read_png(folder / f"{stem}.mask.png", color=False) > 127,
+            )
+        )
+    atomic_write_bytes(out / PREVIEW_FILE, pair_store.encode_png(preview_grid(triples)))
+
+
+def config_summary(config: BuildConfig) -> dict[str, Any]:
+    """The run's arguments as plain JSON (for logs and benchmarks)."""
+    record = asdict(config)
+    record["out"] = str(config.out)
+    return record
+
+
+def cpu_count() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

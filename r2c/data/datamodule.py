@@ -1,0 +1,155 @@
+"""LightningDataModule over a pair store: random crops and flips for training, whole frames for validation.
+
+Batches carry uint8 tensors (4x less inter-process traffic than float); the LightningModule converts them to
+float in [0, 1] on its device. A batch is a dict:
+``input`` uint8 (B, 3, h, w), ``target`` uint8 (B, 3, h, w), ``mask`` bool (B, 1, h, w) True where the input pixel is
+missing, ``index`` int64 (B,) the pair's index in its split (which pairs a process saw, e.g. under DDP).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.utilities import rank_zero_warn
+from torch.utils.data import DataLoader, Dataset
+
+from r2c.data.pair_store import PairStore
+from r2c.errors import R2CError
+
+
+def _chw(image: np.ndarray) -> torch.Tensor:
+    """uint8 (H, W, C) or bool (H, W) -> (C, H, W) tensor (C = 1 for a mask), contiguous."""
+    if image.ndim == 2:
+        image = image[:, :, None]
+    return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
+
+
+class PairDataset(Dataset):
+    """One split of a pair store as tensors; optional random square crop and flips (training only).
+
+    crop: side of the random square crop in pixels, or None for whole frames (clamped to the frame size).
+    Randomness comes from torch's generator, which Lightning seeds per worker (``seed_everything(workers=True)``),
+    so a seeded run crops identically every time.
+    """
+
+    def __init__(self, store: PairStore, crop: int | None = None, hflip: bool = False, vflip: bool = False) -> None:
+        self.store = store
+        self.crop = crop
+        self.hflip = hflip
+        self.vflip = vflip
+
+    def __len__(self) -> int:
+        return len(self.store)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        pair = self.store[index]
+        x, y, m = _chw(pair["input"]), _chw(pair["target"]), _chw(pair["mask"])
+        if self.crop is not None:
+            h, w = x.shape[-2:]
+            ch, cw = min(self.crop, h), min(self.crop, w)
+            top = int(torch.randint(0, h - ch + 1, ()))
+            left = int(torch.randint(0, w - cw + 1, ()))
+            x, y, m = (t[:, top : top + ch, left : left + cw] for t in (x, y, m))
+        flip_dims = []
+        if self.hflip and bool(torch.rand(()) < 0.5):
+            flip_dims.append(2)
+        if self.vflip and bool(torch.rand(()) < 0.5):
+            flip_dims.append(1)
+        if flip_dims:
+            x, y, m = (t.flip(flip_dims) for t in (x, y, m))
+        return {"input": x.contiguous(), "target": y.contiguous(), "mask": m.contiguous(), "index": index}
+
+
+class R2CDataModule(L.LightningDataModule):
+    """Train/val loaders over ``PairStore(root)`` (split by episode at build time).
+
+    Args:
+        root: the pair store folder (``r2c build-pairs --out``).
+        crop_size: side of the random training crops in pixels (clamped to the frame size, with a warning).
+        batch_size: training batch size per process (the global batch is this times the number of processes).
+        val_batch_size: validation batch size (whole frames; a store's frames share one size).
+        num_workers: loader worker processes per training process (0 = load in the main process).
+        hflip: random horizontal flips; the robot scenes are left/right symmetric enough for this to be safe.
+        vflip: random vertical flips; off by default because tabletop views have a fixed up direction.
+        max_val_pairs: validate on at most this many val pairs, evenly spread over the split (None = all).
+    """
+
+    def __init__(
+        self,
+        root: str = "datasets/examples-pairs",
+        crop_size: int = 128,
+        batch_size: int = 8,
+        val_batch_size: int = 4,
+        num_workers: int = 2,
+        hflip: bool = True,
+        vflip: bool = False,
+        max_val_pairs: int | None = None,
+    ) -> None:
+        super().__init__()
+        if crop_size < 8 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
+            raise R2CError("data.crop_size must be >= 8, batch sizes >= 1 and num_workers >= 0.")
+        self.save_hyperparameters()
+        self.root = root
+        self.crop_size = crop_size
+        self.batch_size = batch_size
+        self.val_batch_size = val_batch_size
+        self.num_workers = num_workers
+        self.hflip = hflip
+        self.vflip = vflip
+        self.max_val_pairs = max_val_pairs
+        self.train_set: PairDataset | None = None
+        self.val_set: torch.utils.data.Dataset | None = None
+
+    def check(self) -> None:
+        """Open the store and check both splits; raises R2CError (missing, incomplete or empty store)."""
+        if self.train_set is not None:
+            return
+        train, val = PairStore(self.root, split="train"), PairStore(self.root, split="val")
+        if len(train) == 0:
+            raise R2CError(f"pair store {self.root} has no training pairs: rebuild it with r2c build-pairs.")
+        if len(val) == 0:
+            raise R2CError(
+                f"pair store {self.root} has no validation pairs: rebuild it with r2c build-pairs --val-fraction > 0."
+            )
+        h, w = train[0]["input"].shape[:2]
+        if self.crop_size > min(h, w):
+            rank_zero_warn(f"data.crop_size={self.crop_size} exceeds the {h}x{w} frames; training on whole frames.")
+        self.train_set = PairDataset(train, crop=self.crop_size, hflip=self.hflip, vflip=self.vflip)
+        val_set = PairDataset(val)
+        if self.max_val_pairs is not None and len(val) > self.max_val_pairs:
+            keep = np.linspace(0, len(val) - 1, self.max_val_pairs).round().astype(int).tolist()
+            self.val_set = torch.utils.data.Subset(val_set, keep)
+        else:
+            self.val_set = val_set
+
+    def setup(self, stage: str) -> None:
+        self.check()
+
+    def _loader(self, dataset: Dataset, batch_size: int, train: bool) -> DataLoader:
+        workers = self.num_workers
+        return DataLoader(
+            dataset,
+            batch_size=batch_size,
+            shuffle=train,
+            # Equal-sized batches in training; never drop validation frames.
+            drop_last=train and len(dataset) >= batch_size,
+            num_workers=workers,
+            persistent_workers=workers > 0,
+            pin_memory=torch.cuda.is_available(),
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        self.check()
+        assert self.train_set is not None
+        return self._loader(self.train_set, self.batch_size, train=True)
+
+    def val_dataloader(self) -> DataLoader:
+        self.check()
+        assert self.val_set is not None
+        # Validation frames are few and whole; one worker at most keeps the cores for training.
+        return DataLoader(self.val_set, batch_size=self.val_batch_size, shuffle=False,
+                          num_workers=min(self.num_workers, 1), persistent_workers=self.num_workers > 0,
+                          pin_memory=torch.cuda.is_available())

@@ -1,0 +1,163 @@
+"""Restoration quality on a camera-shift set, against the nominal (training-camera) render G0.
+
+For every shifted view: the raw shifted image, its re-render into the training camera (``r2c.runtime.reproject``),
+the re-render inpainted with OpenCV Telea (the classical baseline), and the re-render restored by R2C
+(``r2c.runtime.Restorer``). Whole-frame metrics, and the same metrics on the re-render's missing pixels only.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from r2c.atomic import atomic_write_bytes, atomic_write_text
+from r2c.data.pair_store import encode_png
+from r2c.evaluation.metrics import score
+from r2c.evaluation.shiftset import ShiftSet
+from r2c.runtime.reproject import reproject
+from r2c.runtime.restorer import Restorer
+
+METHODS = ("raw", "rerender", "telea", "r2c")
+TELEA_RADIUS = 3
+
+
+@dataclass(frozen=True)
+class Row:
+    """One (view, method) measurement."""
+
+    scene: str
+    family: str
+    displacement: float
+    position: int
+    method: str
+    psnr: float
+    ssim: float
+    psnr_missing: float
+    ssim_missing: float
+    missing_fraction: float
+
+
+def telea(image: np.ndarray, missing: np.ndarray) -> np.ndarray:
+    """OpenCV Telea inpainting of the ``missing`` (bool HxW) pixels of a uint8 RGB image."""
+    return cv2.inpaint(image, missing.astype(np.uint8), TELEA_RADIUS, cv2.INPAINT_TELEA)
+
+
+def _grid(images: list[np.ndarray]) -> np.ndarray:
+    h = images[0].shape[0]
+    tiles = [cv2.resize(im, (im.shape[1] * h // im.shape[0], h), interpolation=cv2.INTER_AREA) for im in images]
+    return np.concatenate(tiles, axis=1)
+
+
+def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per_group: int = 1) -> list[Row]:
+    """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows."""
+    rows: list[Row] = []
+    grids_done: dict[tuple[str, float], int] = defaultdict(int)
+    for view in tqdm(shiftset, total=len(shiftset), desc="eval", unit="view"):
+        g0 = view.nominal_rgb
+        h, w = g0.shape[:2]
+        render = reproject(view.rgb, view.depth, view.K_src, view.K_dst, view.T_dst_src, (h, w))
+        missing = ~render.valid
+        raw = view.rgb if view.rgb.shape == g0.shape else cv2.resize(view.rgb, (w, h), interpolation=cv2.INTER_AREA)
+        outputs = {"raw": raw, "rerender": render.image, "telea": telea(render.image, missing)}
+        if restorer is not None:
+            outputs["r2c"] = restorer.restore(render.image)
+        for method, image in outputs.items():
+            s = score(image, g0, missing)
+            rows.append(
+                Row(view.scene, view.family, round(float(view.displacement), 4), int(view.position), method,
+                    s.psnr, s.ssim, s.psnr_region, s.ssim_region, float(missing.mean()))
+            )
+        key = (view.family, round(float(view.displacement), 4))
+        if grids_done[key] < grids_per_group:
+            grids_done[key] += 1
+            name = f"{view.family}_{key[1]:.2f}m_{view.scene}_{view.position}.png".replace("/", "-")
+            atomic_write_bytes(out / "grids" / name, encode_png(_grid([g0, *outputs.values()])))
+    return rows
+
+
+def summarise(rows: list[Row]) -> list[dict[str, object]]:
+    """Mean of each metric per (family, displacement, method), in a stable order."""
+    groups: dict[tuple[str, float, str], list[Row]] = defaultdict(list)
+    for row in rows:
+        groups[(row.family, row.displacement, row.method)].append(row)
+    order = {m: i for i, m in enumerate(METHODS)}
+    summary = []
+    for (family, disp, method), items in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], order[kv[0][2]])):
+        entry: dict[str, object] = {"family": family, "displacement": disp, "method": method, "views": len(items)}
+        for metric in ("psnr", "ssim", "psnr_missing", "ssim_missing", "missing_fraction"):
+            values = [getattr(r, metric) for r in items if not math.isnan(getattr(r, metric))]
+            entry[metric] = float(np.mean(values)) if values else float("nan")
+        summary.append(entry)
+    return summary
+
+
+def markdown_table(summary: list[dict[str, object]]) -> str:
+    """PSNR / SSIM per displacement (rows) and method (columns), whole frame and missing pixels."""
+    methods = [m for m in METHODS if any(e["method"] == m for e in summary)]
+    lines = []
+    for family in sorted({str(e["family"]) for e in summary}):
+        lines += [f"### {family}", "", "| displacement (m) | missing % | "
+                  + " | ".join(f"{m} PSNR / SSIM" for m in methods) + " | "
+                  + " | ".join(f"{m} PSNR / SSIM (missing px)" for m in methods if m != "raw") + " |"]
+        lines.append("|" + "---|" * (2 + len(methods) + len(methods) - ("raw" in methods)))
+        for disp in sorted({float(e["displacement"]) for e in summary if e["family"] == family}):
+            cells = {e["method"]: e for e in summary if e["family"] == family and e["displacement"] == disp}
+            miss = 100 * float(cells[methods[0]]["missing_fraction"])
+            whole = [f"{cells[m]['psnr']:.2f} / {cells[m]['ssim']:.3f}" for m in methods]
+            region = [f"{cells[m]['psnr_missing']:.2f} / {cells[m]['ssim_missing']:.3f}" for m in methods if m != "raw"]
+            lines.append(f"| {disp:.2f} | {miss:.1f} | " + " | ".join(whole + region) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def write_reports(rows: list[Row], out: Path) -> list[dict[str, object]]:
+    """Per-view CSV, summary CSV, markdown table and the metrics-vs-displacement plot."""
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(rows)
+    for name, records in (("views.csv", [asdict(r) for r in rows]), ("summary.csv", summary)):
+        if not records:
+            continue
+        text = io.StringIO()
+        writer = csv.DictWriter(text, fieldnames=list(records[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(records)
+        atomic_write_text(out / name, text.getvalue())
+    atomic_write_text(out / "summary.md", markdown_table(summary))
+    _plot(summary, out / "metrics.png")
+    return summary
+
+
+def _plot(summary: list[dict[str, object]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    families = sorted({str(e["family"]) for e in summary})
+    fig, axes = plt.subplots(len(families), 2, figsize=(10, 3.6 * len(families)), squeeze=False)
+    for row_axes, family in zip(axes, families, strict=True):
+        for ax, metric, label in zip(row_axes, ("psnr", "ssim"), ("PSNR (dB)", "SSIM"), strict=True):
+            for method in METHODS:
+                pts = sorted((float(e["displacement"]), float(e[metric])) for e in summary
+                             if e["family"] == family and e["method"] == method)
+                if pts:
+                    xs, ys = zip(*pts, strict=True)
+                    ax.plot(xs, [min(y, 60.0) if metric == "psnr" else y for y in ys], marker="o", label=method)
+            ax.set_xlabel("camera displacement (m)" if family == "translation" else f"{family} magnitude")
+            ax.set_ylabel(label)
+            ax.set_title(f"{family}: {label} against G0")
+            ax.grid(alpha=0.3)
+            ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

@@ -1,0 +1,255 @@
+"""R2CModule: the LightningModule that trains a NAFNet with the R2C objective.
+
+``R2CModule.load_from_checkpoint(path).net`` is the trained NAFNet; loading needs no VGG weights and no extra
+arguments (the perceptual loss is built only when training starts, and its VGG is never saved).
+``module.hparams["net"]`` is the full architecture (``{"preset": name or None, "width": ..., ...}``), which
+``r2c.model.build_nafnet`` turns back into the same network.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.utilities import rank_zero_only
+from torchmetrics import MeanMetric
+from torchmetrics.functional.image import structural_similarity_index_measure
+
+from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.data.pair_store import encode_png
+from r2c.errors import R2CError
+from r2c.losses import R2CLoss, resolve_vgg16_weights
+from r2c.model import DEFAULT_PRESET, NAFNetConfig, build_nafnet, preset_name, resolve_config
+
+VAL_METRICS_FILE = "val_metrics.json"
+VAL_GRID_FILE = "val_grid.png"
+
+
+class R2CModule(L.LightningModule):
+    """Train R2C: NAFNet ``net`` + ``R2CLoss``, AdamW with a per-step cosine schedule.
+
+    Args:
+        net: a preset name (``r2c.model.PRESETS``) or ``{"preset": name, <NAFNetConfig field>: value, ...}``.
+        lambda_pix, lambda_col, lambda_per: weights of the Charbonnier, colour-statistics and VGG perceptual terms.
+        rho: weight of the mean-absolute-error part of the colour loss. charbonnier_eps: the Charbonnier epsilon.
+        vgg_layers, vgg_layer_weights: VGG16 layers (``conv3_3`` = before its ReLU) and their weights a_l.
+        vgg_weights_path: VGG16 ImageNet weights file; None = torchvision's cache (never downloaded).
+        lr, betas, weight_decay: AdamW; lr_min: where the per-step cosine schedule ends (at the run's last step).
+        channels_last: use the channels_last memory format; None = on CUDA only (where it is faster).
+        grid_images: validation frames shown in the input | output | target grid.
+    """
+
+    def __init__(
+        self,
+        net: str | dict[str, Any] = DEFAULT_PRESET,
+        lambda_pix: float = 1.0,
+        lambda_col: float = 0.5,
+        lambda_per: float = 0.0,
+        rho: float = 0.5,
+        charbonnier_eps: float = 1e-3,
+        vgg_layers: tuple[str, ...] = ("conv1_2", "conv2_2", "conv3_3", "conv4_3"),
+        vgg_layer_weights: tuple[float, ...] = (0.1, 0.1, 1.0, 1.0),
+        vgg_weights_path: str | None = None,
+        lr: float = 1e-3,
+        betas: tuple[float, float] = (0.9, 0.9),
+        weight_decay: float = 0.0,
+        lr_min: float = 1e-7,
+        channels_last: bool | None = None,
+        grid_images: int = 4,
+    ) -> None:
+        super().__init__()
+        config = resolve_config(net)
+        self.save_hyperparameters()
+        # Store the resolved architecture (plain lists and ints) so a checkpoint rebuilds exactly this network.
+        self.hparams["net"] = {"preset": preset_name(config), **config.to_dict()}
+        self.hparams["vgg_layers"] = list(vgg_layers)
+        self.hparams["vgg_layer_weights"] = [float(w) for w in vgg_layer_weights]
+        self.hparams["betas"] = [float(b) for b in betas]
+        self.net = build_nafnet(config)
+        self.criterion: R2CLoss | None = None  # built in setup("fit"): it may need VGG weights
+        self.val_psnr, self.val_ssim = MeanMetric(), MeanMetric()
+        self.val_psnr_missing, self.val_ssim_missing = MeanMetric(), MeanMetric()
+        self.val_psnr_input, self.val_ssim_input = MeanMetric(), MeanMetric()
+        self.val_missing_fraction = MeanMetric()
+        self._grid_rows: list[np.ndarray] = []
+        self.last_val_metrics: dict[str, Any] | None = None
+        self._channels_last = False  # decided in setup(), once the device is known
+
+    # ----- configuration -----
+    @property
+    def net_config(self) -> NAFNetConfig:
+        return self.net.config
+
+    @property
+    def preset(self) -> str | None:
+        """The preset name of the network, or None for a custom architecture."""
+        return preset_name(self.net.config)
+
+    def check_ready(self) -> None:
+        """Raise R2CError now if training would fail at setup (missing VGG weights)."""
+        if self.hparams.lambda_per > 0:
+            resolve_vgg16_weights(self.hparams.vgg_weights_path)
+
+    def build_criterion(self) -> R2CLoss:
+        hp = self.hparams
+        return R2CLoss(
+            lambda_per=hp.lambda_per, lambda_col=hp.lambda_col, lambda_pix=hp.lambda_pix, rho=hp.rho,
+            eps=hp.charbonnier_eps, vgg_layers=hp.vgg_layers, vgg_layer_weights=hp.vgg_layer_weights,
+            vgg_weights_path=hp.vgg_weights_path,
+        )
+
+    def setup(self, stage: str) -> None:
+        if stage == "fit" and self.criterion is None:
+            self.criterion = self.build_criterion()
+        flag = self.hparams.channels_last
+        device = self.trainer.strategy.root_device if self._trainer is not None else self.device
+        self._channels_last = bool(flag) if flag is not None else device.type == "cuda"
+        if self._channels_last:
+            self.net.to(memory_format=torch.channels_last)
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        hp = self.hparams
+        optimizer = torch.optim.AdamW(self.net.parameters(), lr=hp.lr, betas=tuple(hp.betas),
+                                      weight_decay=hp.weight_decay)
+        total = int(self.trainer.estimated_stepping_batches)
+        if total <= 0 or total == math.inf:
+            raise R2CError("set trainer.max_steps (or trainer.max_epochs) so the cosine schedule knows its length.")
+        # Per-step cosine from lr to lr_min over the whole run, as the NAFNet recipe does.
+        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=total, eta_min=hp.lr_min)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    # ----- steps -----
+    def _to_float(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        fmt = torch.channels_last if self._channels_last else torch.contiguous_format
+        x = (batch["input"].float() / 255.0).contiguous(memory_format=fmt)
+        y = (batch["target"].float() / 255.0).contiguous(memory_format=fmt)
+        return x, y
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """float (N, 3, H, W) in [0, 1] -> restored float (N, 3, H, W), not clamped."""
+        return self.net(x)
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        if self.criterion is None:
+            self.criterion = self.build_criterion()
+        x, y = self._to_float(batch)
+        parts = self.criterion.parts(self.net(x), y)
+        loss = parts["loss"]
+        bad = not bool(torch.isfinite(loss))
+        if self.trainer.world_size > 1:  # every rank must stop together, or the others hang in all-reduce
+            bad = self.trainer.strategy.reduce_boolean_decision(bad, all=False)
+        if bad:
+            raise R2CError(
+                f"the training loss became {loss.item()} at step {self.global_step}; lower model.lr or check the "
+                "pair store (the last good weights are in last.ckpt if one was saved)."
+            )
+        self.log("train/loss", loss, prog_bar=True)
+        for name, value in parts.items():
+            if name != "loss":
+                self.log(f"train/{name}", value)
+        self.log("train/lr", self.trainer.optimizers[0].param_groups[0]["lr"])
+        return loss
+
+    def on_validation_epoch_start(self) -> None:
+        self._grid_rows = []
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
+        x, y = self._to_float(batch)
+        pred = self.net(x).float().clamp(0.0, 1.0)
+        mask = batch["mask"].float()  # (B, 1, H, W), 1 where the input pixel was missing
+        ssim, ssim_map = structural_similarity_index_measure(
+            pred, y, data_range=1.0, reduction="none", return_full_image=True
+        )
+        self.val_psnr.update(psnr_per_image(pred, y))
+        self.val_ssim.update(ssim)
+        # The input itself as a restoration: the baseline the network must beat.
+        self.val_psnr_input.update(psnr_per_image(x.float(), y))
+        self.val_ssim_input.update(structural_similarity_index_measure(x.float(), y, data_range=1.0, reduction="none"))
+        has_missing = mask.flatten(1).sum(1) > 0
+        self.val_missing_fraction.update(mask.flatten(1).mean(1))
+        if bool(has_missing.any()):
+            # Missing pixels only: PSNR of their MSE, and the local SSIM map averaged over them.
+            self.val_psnr_missing.update(psnr_per_image(pred, y, mask)[has_missing])
+            self.val_ssim_missing.update(masked_mean(ssim_map, mask)[has_missing])
+        if len(self._grid_rows) < self.hparams.grid_images:
+            for i in range(min(len(x), self.hparams.grid_images - len(self._grid_rows))):
+                self._grid_rows.append(grid_row(x[i], pred[i], y[i]))
+
+    def on_validation_epoch_end(self) -> None:
+        metrics = {
+            "psnr": self.val_psnr, "ssim": self.val_ssim, "psnr_missing": self.val_psnr_missing,
+            "ssim_missing": self.val_ssim_missing, "psnr_input": self.val_psnr_input,
+            "ssim_input": self.val_ssim_input, "missing_fraction": self.val_missing_fraction,
+        }
+        values = {}
+        for name, metric in metrics.items():
+            # A MeanMetric that saw nothing (no missing pixels anywhere) computes NaN; report it as null.
+            value = float(metric.compute()) if metric.update_called else float("nan")
+            metric.reset()
+            values[name] = value
+            if not math.isnan(value):
+                self.log(f"val/{name}", value, sync_dist=False)
+        if self.trainer.sanity_checking:
+            return
+        self.last_val_metrics = {k: (None if math.isnan(v) else round(v, 4)) for k, v in values.items()}
+        self._write_outputs()
+
+    @rank_zero_only
+    def _write_outputs(self) -> None:
+        root = Path(self.trainer.default_root_dir)
+        record = {
+            "step": int(self.global_step),
+            "epoch": int(self.current_epoch),
+            "preset": self.preset,
+            "net": dict(self.hparams["net"]),
+            "num_val_images": None,
+            **(self.last_val_metrics or {}),
+        }
+        loaders = self.trainer.val_dataloaders
+        if loaders is not None and hasattr(loaders, "dataset"):
+            record["num_val_images"] = len(loaders.dataset)
+        atomic_write_json(root / VAL_METRICS_FILE, record)
+        if self._grid_rows:
+            grid = np.concatenate(self._grid_rows, axis=0)
+            png = encode_png(grid)
+            atomic_write_bytes(root / VAL_GRID_FILE, png)
+            atomic_write_bytes(root / "grids" / f"val_step{self.global_step:07d}.png", png)
+            self._log_grid(grid)
+
+    def _log_grid(self, grid: np.ndarray) -> None:
+        for logger in self.loggers:
+            name = type(logger).__name__
+            try:
+                if name == "WandbLogger":
+                    logger.log_image(key="val/grid", images=[grid], step=self.global_step,
+                                     caption=["input | output | target"])
+                elif name == "TensorBoardLogger":
+                    logger.experiment.add_image("val/grid", grid, self.global_step, dataformats="HWC")
+            except Exception as err:  # a logger failing to show a picture must not stop training
+                self.print(f"could not log the validation grid to {name}: {err}")
+
+
+def psnr_per_image(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """PSNR in dB of each image (data range 1), over all pixels or over ``mask`` (B, 1, H, W) pixels only.
+
+    pred, target: float (B, C, H, W) in [0, 1]. Returns (B,). A perfect match is capped at 100 dB.
+    """
+    err = (pred - target).square()
+    mse = err.flatten(1).mean(1) if mask is None else masked_mean(err, mask)
+    return -10.0 * torch.log10(mse.clamp_min(1e-10))
+
+
+def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``values`` (B, C, H, W) over the pixels where ``mask`` (B, 1, H, W) is 1; (B,), 0 where none."""
+    weight = mask.expand_as(values)
+    return (values * weight).flatten(1).sum(1) / weight.flatten(1).sum(1).clamp_min(1.0)
+
+
+def grid_row(inp: torch.Tensor, out: torch.Tensor, target: torch.Tensor) -> np.ndarray:
+    """One uint8 (H, 3W, 3) row: input | output | target, from float (3, H, W) tensors in [0, 1]."""
+    row = torch.cat([inp.float(), out.float(), target.float()], dim=2).clamp(0, 1)
+    return (row.permute(1, 2, 0) * 255.0 + 0.5).to(torch.uint8).cpu().numpy()
