@@ -121,7 +121,8 @@ def make_dataset(root: Path, spec: FixtureSpec = FixtureSpec()) -> Path:
                 item[INTRINSICS_KEY] = k
                 item[POSE_KEY] = pose
             ds.add_frame(item)
-        ds.save_episode()
+        # Serial encoding: a fork from the (threaded) test process would warn and could deadlock.
+        ds.save_episode(parallel_encoding=False)
     ds.finalize()
     return root
 

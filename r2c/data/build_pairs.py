@@ -21,8 +21,9 @@ import os
 import queue as queue_module
 import shutil
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -88,9 +89,7 @@ class BuildConfig:
         if self.on_error not in ("fail", "skip"):
             raise R2CError(f"--on-error takes fail or skip, got {self.on_error}.")
         if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
-            raise R2CError(
-                f"--shard-index must lie in [0, --num-shards), got {self.shard_index} of {self.num_shards}."
-            )
+            raise R2CError(f"--shard-index must lie in [0, --num-shards), got {self.shard_index} of {self.num_shards}.")
         if self.degradation not in DEGRADATIONS:
             raise R2CError(f"--degradation takes one of {', '.join(DEGRADATIONS)}, got {self.degradation}.")
 
@@ -121,14 +120,17 @@ class BuildReport:
     reused: list[str] = field(default_factory=list)
     skipped: list[dict[str, Any]] = field(default_factory=list)
     frames: int = 0
-    seconds: float = 0.0
+    seconds: float = 0.0  # the whole run, dataset opening included
+    startup_seconds: float = 0.0  # starting worker processes
+    work_seconds: float = 0.0  # building shards once the workers run
     complete: bool = False
     num_pairs: int = 0
     missing_episodes: int = 0
 
     @property
     def frames_per_s(self) -> float:
-        return self.frames / self.seconds if self.seconds > 0 else 0.0
+        """Build throughput: frames per second of work (worker start-up and dataset opening excluded)."""
+        return self.frames / self.work_seconds if self.work_seconds > 0 else 0.0
 
 
 def shard_name(episode_index: int) -> str:
@@ -269,27 +271,29 @@ def _skip_marker(out: Path, shard: str) -> Path:
 
 def _run_tasks(
     tasks: Sequence[ShardTask], config: BuildConfig, on_done: Callable[[ShardTask, dict | None, Exception | None], None]
-) -> None:
-    """Run the shard tasks in-process (one worker) or in a process pool, with a frames/s progress bar."""
+) -> tuple[float, float]:
+    """Run the shard tasks in-process (one worker) or in a process pool, with a frames/s progress bar.
+
+    Returns (seconds to start the workers, seconds of work once they run).
+    """
     from tqdm import tqdm
 
     total = sum(len(t.frame_indices) for t in tasks)
-    bar = tqdm(total=total, unit=" frames", desc="build-pairs", disable=not config.progress, dynamic_ncols=True)
+    # Without an explicit ``disable`` tqdm honours TQDM_DISABLE=1 from the environment.
+    quiet = {} if config.progress else {"disable": True}
+    bar = tqdm(total=total, unit=" frames", desc="build-pairs", dynamic_ncols=True, **quiet)
     try:
         if config.workers == 1 or len(tasks) <= 1:
+            started = time.perf_counter()
             _run_inline(tasks, bar, on_done)
-        else:
-            _run_pool(tasks, config.workers, bar, on_done)
+            return 0.0, time.perf_counter() - started
+        return _run_pool(tasks, config.workers, bar, on_done)
     finally:
         bar.close()
 
 
 def _run_inline(tasks: Sequence[ShardTask], bar: Any, on_done: Callable) -> None:
-    import cv2
-
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)  # same per-library threading as a pool worker
-    try:
+    with single_threaded():
         for task in tasks:
             try:
                 entry = build_shard(task, progress=bar.update)
@@ -297,28 +301,63 @@ def _run_inline(tasks: Sequence[ShardTask], bar: Any, on_done: Callable) -> None
                 on_done(task, None, err)
                 continue
             on_done(task, entry, None)
+
+
+@contextmanager
+def single_threaded() -> Iterator[None]:
+    """One thread for OpenCV and torch (LeRobot's decoder returns torch tensors) while building in-process, as
+    in a pool worker: on a shared machine their thread pools only contend. Restores the settings after."""
+    import cv2
+    import torch
+
+    cv_threads, torch_threads = cv2.getNumThreads(), torch.get_num_threads()
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    try:
+        yield
     finally:
-        cv2.setNumThreads(threads)
+        cv2.setNumThreads(cv_threads)
+        torch.set_num_threads(torch_threads)
 
 
-def _pool_context() -> mp.context.BaseContext:
+_PRELOAD = ["r2c.data.build_pairs", "lerobot.datasets.video_utils"]
+
+
+def _pool_context(start: bool = False) -> mp.context.BaseContext:
     """forkserver where the platform has it (workers fork from a clean server that imported the heavy modules
-    once), else spawn; never plain fork from a process that may hold threads."""
+    once), else spawn; never plain fork from a process that may hold threads. ``start`` launches the fork
+    server now, so its imports overlap with the main process opening the dataset."""
     if "forkserver" in mp.get_all_start_methods():
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["r2c.data.build_pairs", "lerobot.datasets.video_utils"])
+        ctx.set_forkserver_preload(_PRELOAD)
+        if start:
+            from multiprocessing import forkserver
+
+            forkserver.ensure_running()
         return ctx
     return mp.get_context("spawn")
 
 
-def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Callable) -> None:
+def _warm_up(seconds: float) -> int:
+    """A trivial task that keeps its worker busy briefly, so each warm-up task lands on its own process."""
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Callable) -> tuple[float, float]:
+    started = time.perf_counter()
     ctx = _pool_context()
     progress = ctx.Queue()
+    workers = min(workers, len(tasks))
     # Longest episodes first, so one long episode does not finish alone at the end.
     ordered = sorted(tasks, key=lambda t: -len(t.frame_indices))
     with ProcessPoolExecutor(
-        max_workers=min(workers, len(tasks)), mp_context=ctx, initializer=_init_worker, initargs=(progress,)
+        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(progress,)
     ) as pool:
+        # Start every worker before timing the work, so frames/s measures building, not process start-up.
+        for future in [pool.submit(_warm_up, 0.05) for _ in range(workers)]:
+            future.result()
+        ready = time.perf_counter()
         futures: dict[Future, ShardTask] = {pool.submit(build_shard, t): t for t in ordered}
         pending = set(futures)
         try:
@@ -336,6 +375,7 @@ def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Calla
             raise
         finally:
             _drain(progress, bar)
+    return ready - started, time.perf_counter() - ready
 
 
 def _drain(progress: Any, bar: Any) -> None:
@@ -355,6 +395,8 @@ def build_pairs(config: BuildConfig) -> BuildReport:
     config.validate()
     started = time.perf_counter()
     out = Path(config.out).expanduser().resolve()
+    if config.workers > 1:
+        _pool_context(start=True)
     source = open_source(config.repo_id, config.root)
     camera = source.resolve_camera(config.camera)
     size = (int(config.size[0]), int(config.size[1])) if config.size else None
@@ -410,7 +452,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         atomic_write_json(marker, record)
         report.skipped.append(record)
 
-    _run_tasks(tasks, config, on_done)
+    report.startup_seconds, report.work_seconds = _run_tasks(tasks, config, on_done)
     _finish(out, [e for e in episodes if e not in empty], splits, identity, provenance, config, report)
     report.seconds = time.perf_counter() - started
     return report

@@ -150,6 +150,11 @@ class R2CDataModule(L.LightningDataModule):
         self.check()
         assert self.val_set is not None
         # Validation frames are few and whole; one worker at most keeps the cores for training.
-        return DataLoader(self.val_set, batch_size=self.val_batch_size, shuffle=False,
-                          num_workers=min(self.num_workers, 1), persistent_workers=self.num_workers > 0,
-                          pin_memory=torch.cuda.is_available())
+        return DataLoader(
+            self.val_set,
+            batch_size=self.val_batch_size,
+            shuffle=False,
+            num_workers=min(self.num_workers, 1),
+            persistent_workers=self.num_workers > 0,
+            pin_memory=torch.cuda.is_available(),
+        )

@@ -125,6 +125,16 @@ class LeRobotSource:
         self.revision = str(meta.revision)
         self.codebase_version = str(meta.info.codebase_version)
         self._fetch = fetch
+        # Row access on the HF episodes table decodes every column each time (slow on large datasets); read the
+        # needed columns once instead.
+        table = meta.episodes
+        wanted = [
+            c for c in table.column_names if c in ("episode_index", "length") or c.startswith(("data/", "videos/"))
+        ]
+        columns = {c: table[c] for c in wanted}
+        self._episodes: dict[int, dict[str, Any]] = {
+            int(ep): {c: columns[c][i] for c in wanted} for i, ep in enumerate(columns["episode_index"])
+        }
         depth_keys = set(meta.depth_keys)
         self.cameras = [
             CameraInfo(key, meta.features[key]["dtype"], tuple(meta.features[key]["shape"]), key in depth_keys)
@@ -181,17 +191,27 @@ class LeRobotSource:
     # Episodes ------------------------------------------------------------------------------------------
     @property
     def episode_indices(self) -> list[int]:
-        return [int(i) for i in self.meta.episodes["episode_index"]]
+        return sorted(self._episodes)
 
     def episode_length(self, episode_index: int) -> int:
-        return int(self.meta.episodes[episode_index]["length"])
+        return int(self._episodes[episode_index]["length"])
+
+    def _data_file(self, row: dict[str, Any]) -> str:
+        rel = self.meta.data_path.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
+        return str(self.root / rel)
+
+    def _video_file(self, row: dict[str, Any], key: str) -> str:
+        rel = self.meta.video_path.format(
+            video_key=key, chunk_index=row[f"videos/{key}/chunk_index"], file_index=row[f"videos/{key}/file_index"]
+        )
+        return str(self.root / rel)
 
     def episode_source(self, episode_index: int, camera: CameraInfo, with_depth: bool = False) -> EpisodeSource:
         """Where ``episode_index``'s frames of ``camera`` live (and its depth, when ``with_depth``)."""
-        row = self.meta.episodes[episode_index]
-        data_file = str(self.root / self.meta.get_data_file_path(episode_index))
+        row = self._episodes[episode_index]
+        data_file = self._data_file(row)
         if camera.kind == "video":
-            file = str(self.root / self.meta.get_video_file_path(episode_index, camera.key))
+            file = self._video_file(row, camera.key)
             start = float(row[f"videos/{camera.key}/from_timestamp"])
         else:
             file, start = data_file, 0.0
@@ -207,7 +227,7 @@ class LeRobotSource:
                     depth = DepthSource(
                         depth_key,
                         "video",
-                        str(self.root / self.meta.get_video_file_path(episode_index, depth_key)),
+                        self._video_file(row, depth_key),
                         float(row[f"videos/{depth_key}/from_timestamp"]),
                         info,
                     )
@@ -435,4 +455,3 @@ def scale_intrinsics(k: np.ndarray, src_size: tuple[int, int], dst_size: tuple[i
     out[1, 1] *= sy
     out[1, 2] = (k[1, 2] + 0.5) * sy - 0.5
     return out
-

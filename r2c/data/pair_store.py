@@ -14,7 +14,11 @@ kill are both decided per shard. Every file is written atomically.
 
 from __future__ import annotations
 
+import ctypes
 import json
+import os
+import sys
+import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,15 +27,24 @@ from typing import Any
 import cv2
 import numpy as np
 
-from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.atomic import atomic_write_json
 from r2c.errors import R2CError
 
 MANIFEST = "manifest.json"
 SHARD_INDEX = "pairs.json"
 FORMAT = "r2c-pairs"
 FORMAT_VERSION = 1
-# Fixed PNG settings keep the bytes identical for identical pixels.
-_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 3]
+# Fixed PNG settings keep the bytes identical for identical pixels. The "up" filter with fast RLE deflate
+# encodes a 256x256 frame about 3x faster than zlib level 3 for files about 10% larger (measured here), which
+# keeps PNG writing from dominating build-pairs.
+_PNG_PARAMS = [
+    cv2.IMWRITE_PNG_COMPRESSION,
+    1,
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_RLE,
+    cv2.IMWRITE_PNG_FILTER,
+    cv2.IMWRITE_PNG_FILTER_UP,
+]
 
 
 @dataclass
@@ -78,11 +91,51 @@ def shard_complete(root: Path, shard: str) -> bool:
     return (shard_dir(root, shard) / SHARD_INDEX).is_file()
 
 
+def _write_replace(path: Path, data: bytes) -> None:
+    """Write through a temporary file and rename: a killed process leaves the old file or the new one, never
+    half of one. No fsync here: :meth:`ShardWriter.close` makes the whole shard durable at once."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _flush_to_disk(folder: Path, files: Sequence[Path]) -> None:
+    """Make ``files`` durable: one ``syncfs`` of their file system on Linux (one call instead of an fsync per
+    image, which cost 3 ms a file here), else an fsync of each file."""
+    syncfs = getattr(_libc(), "syncfs", None) if sys.platform.startswith("linux") else None
+    if syncfs is not None:
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            if syncfs(fd) == 0:
+                return
+        finally:
+            os.close(fd)
+    for path in files:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def _libc() -> Any:
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
 class ShardWriter:
     """Writes one shard pair by pair (so a long episode never sits in memory), then its index.
 
-    ``add`` writes a pair's three PNGs atomically; ``close`` writes ``pairs.json``, the shard's completion
-    marker. A shard killed before ``close`` has no index and is rebuilt from scratch by the next run.
+    ``add`` writes a pair's three PNGs (each atomically); ``close`` makes them durable, then writes
+    ``pairs.json``, the shard's completion marker. A shard killed before ``close`` has no index and is rebuilt
+    from scratch by the next run.
     """
 
     def __init__(self, root: Path, shard: str) -> None:
@@ -90,15 +143,23 @@ class ShardWriter:
         self.folder = shard_dir(root, shard)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.rows: list[dict[str, Any]] = []
+        self._files: list[Path] = []
 
     def add(self, pair: Pair) -> None:
         stem = f"{len(self.rows):06d}"
-        atomic_write_bytes(self.folder / f"{stem}.input.png", encode_png(pair.input))
-        atomic_write_bytes(self.folder / f"{stem}.target.png", encode_png(pair.target))
-        atomic_write_bytes(self.folder / f"{stem}.mask.png", encode_png(pair.mask.astype(np.uint8) * 255))
+        for kind, image in (
+            ("input", pair.input),
+            ("target", pair.target),
+            ("mask", pair.mask.astype(np.uint8) * 255),
+        ):
+            path = self.folder / f"{stem}.{kind}.png"
+            _write_replace(path, encode_png(image))
+            self._files.append(path)
         self.rows.append({**pair.meta, "file": stem})
 
     def close(self) -> list[dict[str, Any]]:
+        if self._files:
+            _flush_to_disk(self.folder, self._files)
         atomic_write_json(self.folder / SHARD_INDEX, {"shard": self.shard, "pairs": self.rows})
         return self.rows
 

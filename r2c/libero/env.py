@@ -267,15 +267,21 @@ class LiberoScene:
         return self.env.sim
 
     def reset(self, init_state: int, seed: int = 0, settle_steps: int = 5) -> None:
-        """Put the scene in LIBERO initial state ``init_state`` and let objects settle for a few no-op steps."""
+        """Rebuild the scene with ``seed`` and put it in LIBERO initial state ``init_state``, then let it settle.
+
+        The initial state fixes the robot and the movable objects; fixtures without joints (cabinets, stoves) get
+        their small placement jitter when the simulator is rebuilt, from ``seed``. Rebuilding every episode (~2 s)
+        makes an episode depend only on (task, state, seed), not on the episodes recorded before it.
+        """
         if not 0 <= init_state < self.num_init_states:
             raise R2CError(
                 f"initial state {init_state} is out of range for {self.task.suite} task {self.task.index}, "
                 f"which has states 0..{self.num_init_states - 1}."
             )
+        for camera in list(self._nominal):  # a rebuild restores cameras; forget the moved ones
+            self._nominal.pop(camera)
         self.env.seed(seed)
-        if not self._obs:  # the first reset builds the simulator; later episodes only load a state
-            self.env.reset()
+        self.env.reset()
         self._obs = self.env.set_init_state(self._init_states[init_state])
         for _ in range(settle_steps):
             self.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))

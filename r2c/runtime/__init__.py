@@ -8,6 +8,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+# Imported eagerly: the function shares its name with its module, and importing the submodule rebinds the
+# package attribute ``reproject`` to the module; binding the function here afterwards keeps it the function.
+from r2c.runtime.reproject import Reprojection as Reprojection
+from r2c.runtime.reproject import reproject as reproject
+
 _EXPORTS: dict[str, str] = {
     "reproject": "r2c.runtime.reproject",
     "Reprojection": "r2c.runtime.reproject",
@@ -15,6 +20,14 @@ _EXPORTS: dict[str, str] = {
     "ETCA": "r2c.runtime.etca",
     "ETCAConfig": "r2c.runtime.etca",
     "Alignment": "r2c.runtime.etca",
+    "AsyncExecutor": "r2c.runtime.executor",
+    "ExecutorConfig": "r2c.runtime.executor",
+    "ExecutionLog": "r2c.runtime.executor",
+    "SimClock": "r2c.runtime.executor",
+    "WallClock": "r2c.runtime.executor",
+    "Calibration": "r2c.runtime.pipeline",
+    "RestorePipeline": "r2c.runtime.pipeline",
+    "StepResult": "r2c.runtime.pipeline",
 }
 
 __all__ = list(_EXPORTS)

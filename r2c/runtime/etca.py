@@ -44,6 +44,8 @@ class ETCAConfig:
         lambda_time: weight per index of the time prior ``|k - k_time|`` (radians per step).
         max_path_error: accept only if ``d_path(k*)`` is at most this.
         max_end_error: accept only if ``d_end(k*)`` is at most this.
+        max_dir_error: accept only if ``d_dir(k*)`` is at most this (0.5: within 60 degrees). A prefix that did
+            not move while the robot did has ``d_dir = 1`` and is rejected by it.
         margin: the best cost must beat every competitor's cost by at least this much.
         window: candidates within ``+-window`` indices of ``k*`` are neighbours, never competitors.
         competitor_distance: a candidate is a competitor only if its chunk state is farther than this from
@@ -59,9 +61,10 @@ class ETCAConfig:
     min_suffix: int = 1
     lambda_end: float = 1.0
     lambda_dir: float = 0.05
-    lambda_time: float = 0.002
+    lambda_time: float = 0.01
     max_path_error: float = 0.05
     max_end_error: float = 0.05
+    max_dir_error: float = 0.5
     margin: float = 0.01
     window: int = 3
     competitor_distance: float = 0.05
@@ -72,11 +75,13 @@ class ETCAConfig:
         for name in ("lambda_end", "lambda_dir", "lambda_time", "margin", "competitor_distance", "min_motion"):
             if not np.isfinite(getattr(self, name)) or getattr(self, name) < 0:
                 raise ETCAInputError(f"ETCAConfig.{name} must be a finite number >= 0, got {getattr(self, name)!r}.")
-        for name in ("max_path_error", "max_end_error"):
+        for name in ("max_path_error", "max_end_error", "max_dir_error"):
             if not getattr(self, name) > 0:
                 raise ETCAInputError(f"ETCAConfig.{name} must be > 0, got {getattr(self, name)!r}.")
         if self.window < 0 or self.blend_steps < 0 or self.min_suffix < 1:
             raise ETCAInputError("ETCAConfig.window and blend_steps must be >= 0 and min_suffix >= 1.")
+        _check_sequence("arm_joints", self.arm_joints)
+        _check_sequence("candidates", self.candidates)
         if self.max_time_offset is not None and self.max_time_offset < 0:
             raise ETCAInputError(f"ETCAConfig.max_time_offset must be >= 0, got {self.max_time_offset}.")
 
@@ -157,7 +162,8 @@ class ETCA:
 
     ``k* = argmin cost``. The match is accepted when all of these hold:
 
-    1. ``d_path(k*) <= max_path_error`` and ``d_end(k*) <= max_end_error``;
+    1. ``d_path(k*) <= max_path_error``, ``d_end(k*) <= max_end_error`` and ``d_dir(k*) <= max_dir_error``
+       (the last only bites when the executed direction is defined);
     2. distinctness: let the competitors be the candidates ``k`` with ``|k - k*| > window`` whose chunk state
        ``a_k`` is farther than ``competitor_distance`` from ``a_{k*}``. The best competitor's cost must exceed
        ``cost(k*)`` by at least ``margin``. Neighbours within the window are the same match smeared over a few
@@ -280,9 +286,16 @@ class ETCA:
                 f"no prefix matches the executed motion: best k={k_best} has path error {d_path[best]:.4f} "
                 f"(max {cfg.max_path_error}) and end error {d_end[best]:.4f} (max {cfg.max_end_error})",
             )
+        if d_dir[best] > cfg.max_dir_error:
+            return result(
+                False,
+                None,
+                f"direction conflict: best k={k_best} moves against the executed motion "
+                f"(d_dir {d_dir[best]:.3f} > {cfg.max_dir_error})",
+            )
         if gap is not None and gap < cfg.margin:
             if stationary:
-                k_t = int(round(float(k_time)))
+                k_t = round(float(k_time))
                 hit = np.flatnonzero(ks == k_t)
                 if hit.size and d_path[hit[0]] <= cfg.max_path_error and d_end[hit[0]] <= cfg.max_end_error:
                     return result(True, k_t, "near-stationary motion: fell back to the time index")
@@ -294,26 +307,31 @@ class ETCA:
         return result(True, k_best, f"matched k={k_best} (path {d_path[best]:.4f}, end {d_end[best]:.4f})")
 
 
-def blend(current: np.ndarray, suffix: np.ndarray, steps: int) -> np.ndarray:
+def blend(current: np.ndarray, suffix: np.ndarray, steps: int, anchor: np.ndarray | None = None) -> np.ndarray:
     """Start ``suffix`` from ``current`` and remove the offset linearly over ``steps`` rows.
 
-    Row ``j`` becomes ``suffix[j] + (1 - (j + 1) / (steps + 1)) * (current - suffix[0])`` for ``j < steps``
-    and ``suffix[j]`` after, so the suffix keeps its own velocity while the jump from the last command is
-    spread over ``steps + 1`` control steps.
+    The offset is ``current - anchor``, where ``anchor`` is the chunk row just before the suffix (``chunk[k*]``,
+    the row matched to the robot's state): when the new chunk continues the old command stream exactly, the
+    offset is zero and the suffix is unchanged. Row ``j`` becomes
+    ``suffix[j] + (1 - (j + 1) / (steps + 1)) * (current - anchor)`` for ``j < steps`` and ``suffix[j]`` after,
+    so the suffix keeps its own velocity while the jump is spread over ``steps + 1`` control steps.
 
     Args:
         current: (J',) the command being executed now.
         suffix: (R, J') the rows to execute next (``chunk[k* + 1:]``).
         steps: blend length in rows (0 = no blending).
+        anchor: (J',) ``chunk[k*]``; ``None``: ``suffix[0]`` (then the first row steps from ``current``
+            towards ``suffix[0]`` by ``1 / (steps + 1)`` of the gap).
 
     Returns:
         (R, J') float64 array (a new array; inputs are not modified).
     """
     current = np.asarray(current, dtype=np.float64)
     suffix = np.asarray(suffix, dtype=np.float64)
-    if suffix.ndim != 2 or current.shape != suffix.shape[1:]:
+    ref = suffix[0] if anchor is None or suffix.shape[0] == 0 else np.asarray(anchor, dtype=np.float64)
+    if suffix.ndim != 2 or current.shape != suffix.shape[1:] or (suffix.shape[0] and ref.shape != current.shape):
         raise ETCAInputError(
-            f"blend: current must be (J',) and suffix (R, J'), got {current.shape} and {suffix.shape}."
+            f"blend: current and anchor must be (J',) and suffix (R, J'), got {current.shape} and {suffix.shape}."
         )
     if steps < 0:
         raise ETCAInputError(f"blend: steps must be >= 0, got {steps}.")
@@ -321,10 +339,10 @@ def blend(current: np.ndarray, suffix: np.ndarray, steps: int) -> np.ndarray:
     n = min(steps, suffix.shape[0])
     if n:
         w = 1.0 - (np.arange(1, n + 1) / (steps + 1.0))
-        out[:n] += w[:, None] * (current - suffix[0])[None, :]
+        out[:n] += w[:, None] * (current - ref)[None, :]
     return out
 
 
-def _check_sequence(name: str, values: Sequence[int] | None) -> None:  # pragma: no cover - tiny helper
+def _check_sequence(name: str, values: Sequence[int] | None) -> None:
     if values is not None and not all(isinstance(v, int | np.integer) for v in values):
         raise ETCAInputError(f"ETCAConfig.{name} must hold integers.")

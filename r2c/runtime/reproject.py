@@ -122,8 +122,8 @@ def _check_images(rgb: object, depth: object) -> tuple[np.ndarray, np.ndarray]:
         depth = depth[:, :, 0]
     if depth.shape != rgb.shape[:2]:
         raise R2CError(f"depth has shape {depth.shape} but rgb is {rgb.shape[:2]}; they must be aligned (H, W).")
-    if rgb.shape[0] * rgb.shape[1] >= 2**31:
-        raise R2CError(f"source image {rgb.shape[0]}x{rgb.shape[1]} is too large to re-render.")
+    if max(rgb.shape[:2]) >= 2**15:
+        raise R2CError(f"source image {rgb.shape[0]}x{rgb.shape[1]} is too large to re-render (max 32767 a side).")
     return np.ascontiguousarray(rgb), np.ascontiguousarray(depth, dtype=np.float32)
 
 
@@ -141,7 +141,7 @@ class _Projector:
 
     a: np.ndarray
     b: np.ndarray
-    key_template: np.ndarray  # int64 (H*W,): the source index in the low word of each z-buffer key
+    key_template: np.ndarray  # int64 (H*W,): the source pixel (row << 16 | column) in each key's low word
 
 
 _CACHE: OrderedDict[bytes, _Projector] = OrderedDict()
@@ -149,12 +149,8 @@ _CACHE_SIZE = 4
 _CACHE_LOCK = threading.Lock()
 
 
-def _projector(
-    k_src: np.ndarray, k_dst: np.ndarray, pose: np.ndarray, src_hw: tuple[int, int], pad: int
-) -> _Projector:
-    key = b"".join(
-        (k_src.tobytes(), k_dst.tobytes(), pose.tobytes(), np.asarray((*src_hw, pad), np.int64).tobytes())
-    )
+def _projector(k_src: np.ndarray, k_dst: np.ndarray, pose: np.ndarray, src_hw: tuple[int, int], pad: int) -> _Projector:
+    key = b"".join((k_src.tobytes(), k_dst.tobytes(), pose.tobytes(), np.asarray((*src_hw, pad), np.int64).tobytes()))
     with _CACHE_LOCK:
         hit = _CACHE.get(key)
         if hit is not None:
@@ -171,7 +167,8 @@ def _projector(
     a = np.empty((3, h, w), np.float32)
     for i in range(3):
         a[i] = m[i, 0] * us + (m[i, 1] * vs + m[i, 2])
-    proj = _Projector(a=a, b=b.astype(np.float32), key_template=np.arange(h * w, dtype=np.int64))
+    rows, cols = np.divmod(np.arange(h * w, dtype=np.int64), w)
+    proj = _Projector(a=a, b=b.astype(np.float32), key_template=(rows << 16) | cols)
     with _CACHE_LOCK:
         _CACHE[key] = proj
         while len(_CACHE) > _CACHE_SIZE:
@@ -195,19 +192,24 @@ class _Workspace:
         self.zd = np.empty(src_hw, np.float32)
         self.col = np.empty(src_hw, np.float32)
         self.row = np.empty(src_hw, np.float32)
-        self.ci = np.empty(src_hw, np.intp)
-        self.pix = np.empty(src_hw, np.intp)
+        self.ci = np.empty(src_hw, np.int32)
+        self.pix = np.empty(src_hw, np.int32)
         self.ok = np.empty(src_hw, bool)
         self.okf = np.empty(src_hw, bool)
         self.keys = np.empty(n, np.int64)
         self.zbuf = np.empty((hp, wp), np.int64)
         self.z = np.empty((hp, wp), np.float32)
-        self.rgba = np.empty(n + 1, np.uint32)
-        self.colour = np.empty((hp, wp), np.uint32)
-        self.far = np.empty(dst_hw, np.float32)
-        self.near = np.empty(dst_hw, np.float32)
-        self.upd = np.empty(dst_hw, bool)
-        self.tmp = np.empty(dst_hw, bool)
+        self.src = np.empty((hp, wp), np.int32)
+        self.rgba = np.zeros(n + src_hw[1] + 1, np.uint32)  # W + 1 black entries first (see _colour)
+        self.colour = np.empty(dst_hw, np.uint32)
+        self.index = np.empty(dst_hw, np.int32)
+        # Crack closing works on the image plus the first ring of the pad (see _close_cracks).
+        work = (hp - 2 * (pad - 1), wp - 2 * (pad - 1))
+        self.far = np.empty(work, np.float32)
+        self.near = np.empty(work, np.float32)
+        self.upd = np.empty(work, np.uint8)
+        self.tmp = np.empty(work, np.uint8)
+        self.dist = np.empty((*work, 2), np.int16)
 
 
 _LOCAL = threading.local()
@@ -225,23 +227,24 @@ def _workspace(src_hw: tuple[int, int], dst_hw: tuple[int, int], pad: int) -> _W
 
 
 def _splat(rgb: np.ndarray, depth: np.ndarray, proj: _Projector, ws: _Workspace, pad: int) -> None:
-    """Z-buffered one-pixel splat into ``ws.z`` / ``ws.colour``, buffers padded by ``pad`` pixels on every side.
+    """Z-buffered one-pixel splat into ``ws.z`` / ``ws.src``, buffers padded by ``pad`` pixels on every side.
 
-    Leaves ``ws.z`` float32 (H'+2p, W'+2p) with +inf where empty (the pad is always empty) and ``ws.colour``
-    uint32 (H'+2p, W'+2p) with RGBA bytes packed, 0 where empty.
+    Leaves ``ws.z`` float32 (H'+2p, W'+2p) with +inf where empty (the outermost ring is always empty) and
+    ``ws.src`` int32 (H'+2p, W'+2p), the source pixel drawn there as ``row << 16 | column`` (two int16 lanes:
+    column, row), -1 in both lanes where empty. Exact depth ties go to the lowest (row, column).
     """
     hp, wp = ws.z.shape
     a, b = proj.a, proj.b
     zd, col, row, ci, pix, ok = ws.zd, ws.col, ws.row, ws.ci, ws.pix, ws.ok
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        np.multiply(depth, a[2], out=zd)
+        cv2.multiply(depth, a[2], dst=zd)
         zd += b[2]
-        np.multiply(depth, a[0], out=col)
+        cv2.multiply(depth, a[0], dst=col)
         col += b[0]
-        col /= zd
-        np.multiply(depth, a[1], out=row)
+        cv2.divide(col, zd, dst=col)
+        cv2.multiply(depth, a[1], dst=row)
         row += b[1]
-        row /= zd
+        cv2.divide(row, zd, dst=row)
         # Clamp into the padded buffer before the cast; the truncation is a floor for everything in view.
         # NaN (only from invalid points, which are zeroed below) casts to INT_MIN and is harmless.
         np.clip(col, 0, wp - 1, out=col)
@@ -265,54 +268,85 @@ def _splat(rgb: np.ndarray, depth: np.ndarray, proj: _Projector, ws: _Workspace,
     zbuf = ws.zbuf
     zbuf.fill(_EMPTY)
     np.minimum.at(zbuf.reshape(-1), pix.reshape(-1), keys)
-    # The pad collected out-of-view and invalid points: empty it.
-    zbuf[:pad] = _EMPTY
-    zbuf[-pad:] = _EMPTY
-    zbuf[:, :pad] = _EMPTY
-    zbuf[:, -pad:] = _EMPTY
+    # The outermost ring collected the invalid points and everything clamped from far outside the view: empty
+    # it. The rest of the pad keeps true points just outside the view, so cracks at the image border close too.
+    zbuf[0] = _EMPTY
+    zbuf[-1] = _EMPTY
+    zbuf[:, 0] = _EMPTY
+    zbuf[:, -1] = _EMPTY
 
     # _EMPTY's words are +inf (depth) and -1 (source index), so no masking is needed to decode.
     words = zbuf.view(np.int32).reshape(hp, wp, 2)
     np.copyto(ws.z.view(np.int32), words[..., _HIGH])
-    rgba = ws.rgba
-    rgba[-1] = 0  # index -1 (empty pixels) reads this black pixel
-    cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA, dst=rgba[:-1].view(np.uint8).reshape(*depth.shape, 4))
-    np.take(rgba, words[..., 1 - _HIGH], out=ws.colour)
+    np.copyto(ws.src, words[..., 1 - _HIGH])
 
 
 def _close_cracks(ws: _Workspace, pad: int, max_gap: int, tol: float) -> np.ndarray:
-    """Depth-tested crack closing, in place on ``ws.z`` / ``ws.colour`` (padded by ``pad >= max_gap``).
+    """Depth-tested crack closing, in place on ``ws.z`` / ``ws.src`` (padded by ``pad > max_gap``).
 
-    For each direction (rows, then columns) and each pair of offsets (i, j) with i + j - 1 <= max_gap, a pixel
-    takes the surface of the pixels i before and j after it when both agree within ``tol`` (relative) and that
-    surface is nearer than the pixel's own by more than ``tol``. The new depth is the farther of the pair (the
-    conservative choice) and the colour is the neighbour nearer in position (the first one on a tie).
-    Returns a new bool mask over the unpadded image: True where a pixel was rewritten.
+    A crack is a gap between the projections of two *nearby source pixels* of one surface. For each direction
+    (rows, then columns) and each pair of offsets (i, j) with i + j - 1 <= max_gap, a pixel takes the surface
+    of the pixels i before and j after it when
+      - their source pixels are closer (Chebyshev distance) than their i + j destination pixels: the view
+        magnifies there, so the gap is a crack, not a disocclusion nor a thin gap that the source saw too;
+      - their depths agree within ``tol`` (relative): one surface;
+      - that surface is nearer than what the pixel holds by more than ``tol`` (holes hold +inf), which also
+        hides farther points that fell into the crack.
+    The new depth is the farther of the pair (the conservative choice); the source pixel (hence the colour)
+    is the neighbour nearer in position, the first one on a tie. Returns a bool mask over the unpadded image:
+    True where a pixel was rewritten. OpenCV does the element-wise work (its masked copies are several times
+    faster than ``np.copyto(where=)``, and ``inRange`` tests both int16 lanes of the source pixel at once).
     """
-    z, colour = ws.z, ws.colour
+    z, src = ws.z, ws.src
+    # Work on the image plus one ring of the pad (which holds real points just outside the view), so that
+    # cracks along the image border have partners on both sides. ``g`` = offset of that region in the buffer.
+    g = pad - 1
     hd, wd = ws.far.shape
-    zc = z[pad : pad + hd, pad : pad + wd]
-    cc = colour[pad : pad + hd, pad : pad + wd]
-    far, near, upd, tmp = ws.far, ws.near, ws.upd, ws.tmp
-    filled = np.zeros((hd, wd), bool)
+    zc = z[g : g + hd, g : g + wd]
+    sc = src[g : g + hd, g : g + wd]
+    lanes = src.view(np.int16).reshape(*src.shape, 2)
+    far, near, upd, tmp, dist = ws.far, ws.near, ws.upd, ws.tmp, ws.dist
+    filled = np.zeros((hd, wd), np.uint8)
     pairs = [(i, j) for i in range(1, max_gap + 1) for j in range(1, max_gap + 1) if i + j - 1 <= max_gap]
     grow = np.float32(1.0 + tol)
     for dy, dx in ((0, 1), (1, 0)):
         for i, j in pairs:
-            sa = np.s_[pad - i * dy : pad - i * dy + hd, pad - i * dx : pad - i * dx + wd]
-            sb = np.s_[pad + j * dy : pad + j * dy + hd, pad + j * dx : pad + j * dx + wd]
+            sa = np.s_[g - i * dy : g - i * dy + hd, g - i * dx : g - i * dx + wd]
+            sb = np.s_[g + j * dy : g + j * dy + hd, g + j * dx : g + j * dx + wd]
             za, zb = z[sa], z[sb]
-            np.maximum(za, zb, out=far)
-            np.minimum(za, zb, out=near)
+            cv2.max(za, zb, dst=far)
+            cv2.min(za, zb, dst=near)
             near *= grow
-            np.less_equal(far, near, out=upd)  # one surface: the pair agrees within tol (inf, inf -> False)
+            cv2.compare(far, near, cv2.CMP_LE, dst=upd)  # one surface: the pair agrees within tol (inf, inf: no)
             np.multiply(far, grow, out=near)
-            np.less(near, zc, out=tmp)  # and it lies in front of what the pixel holds (holes hold inf)
-            upd &= tmp
-            np.copyto(zc, far, where=upd)
-            np.copyto(cc, colour[sa] if i <= j else colour[sb], where=upd)
-            filled |= upd
-    return filled
+            cv2.compare(near, zc, cv2.CMP_LT, dst=tmp)  # and it lies in front of what the pixel holds
+            cv2.bitwise_and(upd, tmp, dst=upd)
+            cv2.absdiff(lanes[sa], lanes[sb], dst=dist)
+            reach = i + j - 1
+            cv2.inRange(dist, (0, 0), (reach, reach), dst=tmp)  # magnified: source distance < i + j
+            cv2.bitwise_and(upd, tmp, dst=upd)
+            cv2.copyTo(far, upd, zc)
+            cv2.copyTo(src[sa] if i <= j else src[sb], upd, sc)
+            cv2.bitwise_or(filled, upd, dst=filled)
+    return filled[1:-1, 1:-1] > 0
+
+
+def _colour(rgb: np.ndarray, ws: _Workspace, pad: int) -> np.ndarray:
+    """uint8 (H', W', 3) image: the colour of each pixel's source pixel, black where there is none."""
+    hd, wd = ws.colour.shape
+    w = rgb.shape[1]
+    # Table of RGBA words with W + 1 black entries first, so that (row + 1) * W + (column + 1) indexes it and
+    # the empty marker (row, column) = (-1, -1) reads black.
+    rgba = ws.rgba
+    cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA, dst=rgba[w + 1 :].view(np.uint8).reshape(*rgb.shape[:2], 4))
+    lanes = ws.src[pad : pad + hd, pad : pad + wd].view(np.int16).reshape(hd, wd, 2)
+    index = ws.index
+    np.copyto(index, lanes[..., 1])  # widen before multiplying: row * W overflows int16
+    index *= w
+    index += lanes[..., 0]
+    index += w + 1
+    np.take(rgba, index, out=ws.colour)
+    return cv2.cvtColor(ws.colour.view(np.uint8).reshape(hd, wd, 4), cv2.COLOR_RGBA2RGB)
 
 
 # ----------------------------------------------------------------------------------------------- public
@@ -361,16 +395,16 @@ def reproject(
     if not 0 < depth_tolerance < 1:
         raise R2CError(f"depth_tolerance must be in (0, 1), got {depth_tolerance!r}.")
 
-    pad = max(1, max_gap)
+    pad = max_gap + 1
     proj = _projector(k_src, k_dst, pose, rgb.shape[:2], pad)
     ws = _workspace(rgb.shape[:2], dst_hw, pad)
     _splat(rgb, depth, proj, ws, pad)
-    filled = _close_cracks(ws, pad, max_gap, depth_tolerance) if max_gap else np.zeros(dst_hw, bool)
+    no_fill = np.zeros(dst_hw, bool)
+    filled = _close_cracks(ws, pad, max_gap, depth_tolerance) if max_gap else no_fill
     inner = np.s_[pad : pad + dst_hw[0], pad : pad + dst_hw[1]]
     z = ws.z[inner]
     valid = z < np.inf
     # THRESH_TOZERO_INV keeps values <= the threshold and zeroes the rest: +inf (empty) -> 0.
     _, depth_out = cv2.threshold(z, float(np.finfo(np.float32).max), 0.0, cv2.THRESH_TOZERO_INV)
-    rgba = ws.colour[inner].view(np.uint8).reshape(*dst_hw, 4)
-    image = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+    image = _colour(rgb, ws, pad)
     return Reprojection(image=image, valid=valid, depth=depth_out, filled=filled)

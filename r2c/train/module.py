@@ -18,6 +18,7 @@ import torch
 from lightning.pytorch.utilities import rank_zero_only
 from torchmetrics import MeanMetric
 from torchmetrics.functional.image import structural_similarity_index_measure
+from torchmetrics.image import PeakSignalNoiseRatio
 
 from r2c.atomic import atomic_write_bytes, atomic_write_json
 from r2c.data.pair_store import encode_png
@@ -71,13 +72,18 @@ class R2CModule(L.LightningModule):
         self.hparams["betas"] = [float(b) for b in betas]
         self.net = build_nafnet(config)
         self.criterion: R2CLoss | None = None  # built in setup("fit"): it may need VGG weights
-        self.val_psnr, self.val_ssim = MeanMetric(), MeanMetric()
-        self.val_psnr_missing, self.val_ssim_missing = MeanMetric(), MeanMetric()
-        self.val_psnr_input, self.val_ssim_input = MeanMetric(), MeanMetric()
+        # PSNR pools the squared error over every validation pixel (torchmetrics' default reduction), so a frame
+        # that the input already matches exactly (clean pairs) cannot make the figure infinite; SSIM is the mean
+        # over frames. "missing" = pixels the mask marks as missing in the input; "input" = the input itself
+        # scored as a restoration (the baseline to beat).
+        self.val_psnr, self.val_ssim = PeakSignalNoiseRatio(data_range=1.0), MeanMetric()
+        self.val_mse_missing, self.val_ssim_missing = MeanMetric(), MeanMetric()
+        self.val_psnr_input, self.val_ssim_input = PeakSignalNoiseRatio(data_range=1.0), MeanMetric()
         self.val_missing_fraction = MeanMetric()
         self._grid_rows: list[np.ndarray] = []
         self.last_val_metrics: dict[str, Any] | None = None
         self._channels_last = False  # decided in setup(), once the device is known
+        self._val_images = 0
 
     # ----- configuration -----
     @property
@@ -156,32 +162,35 @@ class R2CModule(L.LightningModule):
 
     def on_validation_epoch_start(self) -> None:
         self._grid_rows = []
+        self._val_images = 0
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         x, y = self._to_float(batch)
         pred = self.net(x).float().clamp(0.0, 1.0)
+        self._val_images += len(x)  # on this process; summed over processes at the epoch end
         mask = batch["mask"].float()  # (B, 1, H, W), 1 where the input pixel was missing
         ssim, ssim_map = structural_similarity_index_measure(
             pred, y, data_range=1.0, reduction="none", return_full_image=True
         )
-        self.val_psnr.update(psnr_per_image(pred, y))
+        self.val_psnr.update(pred, y)
         self.val_ssim.update(ssim)
         # The input itself as a restoration: the baseline the network must beat.
-        self.val_psnr_input.update(psnr_per_image(x.float(), y))
+        self.val_psnr_input.update(x.float(), y)
         self.val_ssim_input.update(structural_similarity_index_measure(x.float(), y, data_range=1.0, reduction="none"))
         has_missing = mask.flatten(1).sum(1) > 0
         self.val_missing_fraction.update(mask.flatten(1).mean(1))
         if bool(has_missing.any()):
-            # Missing pixels only: PSNR of their MSE, and the local SSIM map averaged over them.
-            self.val_psnr_missing.update(psnr_per_image(pred, y, mask)[has_missing])
-            self.val_ssim_missing.update(masked_mean(ssim_map, mask)[has_missing])
+            # Missing pixels only: their pooled squared error, and the local SSIM map averaged over them.
+            count = mask.flatten(1).sum(1)[has_missing] * pred.shape[1]
+            self.val_mse_missing.update(masked_mean((pred - y).square(), mask)[has_missing], weight=count)
+            self.val_ssim_missing.update(masked_mean(ssim_map, mask)[has_missing], weight=count)
         if len(self._grid_rows) < self.hparams.grid_images:
             for i in range(min(len(x), self.hparams.grid_images - len(self._grid_rows))):
                 self._grid_rows.append(grid_row(x[i], pred[i], y[i]))
 
     def on_validation_epoch_end(self) -> None:
         metrics = {
-            "psnr": self.val_psnr, "ssim": self.val_ssim, "psnr_missing": self.val_psnr_missing,
+            "psnr": self.val_psnr, "ssim": self.val_ssim, "psnr_missing": self.val_mse_missing,
             "ssim_missing": self.val_ssim_missing, "psnr_input": self.val_psnr_input,
             "ssim_input": self.val_ssim_input, "missing_fraction": self.val_missing_fraction,
         }
@@ -190,11 +199,15 @@ class R2CModule(L.LightningModule):
             # A MeanMetric that saw nothing (no missing pixels anywhere) computes NaN; report it as null.
             value = float(metric.compute()) if metric.update_called else float("nan")
             metric.reset()
+            if name == "psnr_missing" and not math.isnan(value):
+                value = -10.0 * math.log10(max(value, 1e-10))  # pooled MSE -> PSNR (data range 1)
             values[name] = value
             if not math.isnan(value):
                 self.log(f"val/{name}", value, sync_dist=False)
         if self.trainer.sanity_checking:
             return
+        count = torch.tensor(float(self._val_images), device=self.device)
+        self._val_images = int(self.trainer.strategy.reduce(count, reduce_op="sum").item())  # over all processes
         self.last_val_metrics = {k: (None if math.isnan(v) else round(v, 4)) for k, v in values.items()}
         self._write_outputs()
 
@@ -206,12 +219,9 @@ class R2CModule(L.LightningModule):
             "epoch": int(self.current_epoch),
             "preset": self.preset,
             "net": dict(self.hparams["net"]),
-            "num_val_images": None,
+            "num_val_images": self._val_images,
             **(self.last_val_metrics or {}),
         }
-        loaders = self.trainer.val_dataloaders
-        if loaders is not None and hasattr(loaders, "dataset"):
-            record["num_val_images"] = len(loaders.dataset)
         atomic_write_json(root / VAL_METRICS_FILE, record)
         if self._grid_rows:
             grid = np.concatenate(self._grid_rows, axis=0)
@@ -231,16 +241,6 @@ class R2CModule(L.LightningModule):
                     logger.experiment.add_image("val/grid", grid, self.global_step, dataformats="HWC")
             except Exception as err:  # a logger failing to show a picture must not stop training
                 self.print(f"could not log the validation grid to {name}: {err}")
-
-
-def psnr_per_image(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """PSNR in dB of each image (data range 1), over all pixels or over ``mask`` (B, 1, H, W) pixels only.
-
-    pred, target: float (B, C, H, W) in [0, 1]. Returns (B,). A perfect match is capped at 100 dB.
-    """
-    err = (pred - target).square()
-    mse = err.flatten(1).mean(1) if mask is None else masked_mean(err, mask)
-    return -10.0 * torch.log10(mse.clamp_min(1e-10))
 
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -1,0 +1,116 @@
+"""`r2c build-pairs`: the command line of :mod:`r2c.data.build_pairs`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from r2c.data.build_pairs import DEGRADATIONS, BuildConfig, build_pairs
+from r2c.errors import R2CError
+
+DEFAULT_ROOT = "datasets/examples/libero-mini"
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="r2c build-pairs",
+        description=(
+            "Build degraded/target training pairs from the frames of a LeRobot dataset: each frame G0 gets a "
+            "degraded twin (forward-splat projective warp with cracks and black uncovered regions, short gaps "
+            "near contours, sparse missing-pixel clusters) and its missing mask. The store is resumable: rerun "
+            "the same command after an interruption."
+        ),
+    )
+    src = parser.add_argument_group("dataset")
+    src.add_argument("--repo-id", help="LeRobot dataset id (hub id, or the id of a local dataset with --root)")
+    src.add_argument(
+        "--root",
+        help=f"local LeRobot dataset folder (with --repo-id: where the hub dataset is stored); default {DEFAULT_ROOT}"
+        " when --repo-id is not given",
+    )
+    src.add_argument(
+        "--camera", help="camera key; default the first video camera that is not a wrist camera (wrist/hand/gripper)"
+    )
+    src.add_argument("--stride", type=int, default=1, help="take every N-th frame of each episode (default 1)")
+    src.add_argument("--max-frames", type=int, help="at most N frames per episode, spread evenly over it")
+    src.add_argument("--size", type=int, nargs=2, metavar=("H", "W"), help="resize frames to H x W (default: native)")
+    deg = parser.add_argument_group("degradation")
+    deg.add_argument(
+        "--severity",
+        type=float,
+        nargs=2,
+        metavar=("LO", "HI"),
+        default=(0.1, 1.0),
+        help="per-frame severity drawn uniformly from [LO, HI] within [0, 1] (default 0.1 1.0)",
+    )
+    deg.add_argument(
+        "--degradation",
+        choices=DEGRADATIONS,
+        default="appendix",
+        help="appendix: depth-free warp + gaps + clusters; geometric: double reprojection through a virtual "
+        "camera (needs depth and intrinsics); mix: a per-pair choice between the two (default appendix)",
+    )
+    deg.add_argument("--seed", type=int, default=0, help="seed of the split and of every pair's degradation")
+    out = parser.add_argument_group("output")
+    out.add_argument("--out", required=True, type=Path, help="pair store folder (created; reruns resume it)")
+    out.add_argument("--val-fraction", type=float, default=0.1, help="share of whole episodes put in val (0.1)")
+    run = parser.add_argument_group("execution")
+    run.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    run.add_argument(
+        "--on-error",
+        choices=("fail", "skip"),
+        default="fail",
+        help="an unreadable episode stops the build (fail) or is recorded in skipped.json and left out (skip)",
+    )
+    run.add_argument("--num-shards", type=int, default=1, help="job arrays: number of machines building one --out")
+    run.add_argument("--shard-index", type=int, default=0, help="job arrays: this machine's index in [0, K)")
+    return parser
+
+
+def main(argv: Sequence[str]) -> int:
+    args = _parser().parse_args(list(argv))
+    root = args.root if (args.root is not None or args.repo_id is not None) else DEFAULT_ROOT
+    config = BuildConfig(
+        out=args.out,
+        repo_id=args.repo_id,
+        root=root,
+        camera=args.camera,
+        stride=args.stride,
+        max_frames=args.max_frames,
+        size=tuple(args.size) if args.size else None,
+        severity=(float(args.severity[0]), float(args.severity[1])),
+        val_fraction=args.val_fraction,
+        seed=args.seed,
+        workers=args.workers,
+        on_error=args.on_error,
+        num_shards=args.num_shards,
+        shard_index=args.shard_index,
+        degradation=args.degradation,
+        progress=True,  # tqdm on stderr; TQDM_DISABLE=1 turns it off
+    )
+    report = build_pairs(config)
+    rate = f" ({report.frames_per_s:.1f} frames/s of work)" if report.frames else ""
+    print(
+        f"build-pairs: {len(report.built)} shards built, {len(report.reused)} already done, "
+        f"{len(report.skipped)} skipped; {report.frames} frames{rate}, {report.seconds:.1f} s in all"
+    )
+    for record in report.skipped:
+        print(f"build-pairs: skipped episode {record['episode_index']}: {record['file']} ({record['reason']})")
+    if report.complete:
+        print(f"build-pairs: store complete: {report.num_pairs} pairs in {report.out} (preview: preview.png)")
+    else:
+        print(
+            f"build-pairs: {report.missing_episodes} episodes are not built yet (other --shard-index runs); "
+            "the run that completes the last one writes manifest.json."
+        )
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    try:
+        sys.exit(main(sys.argv[1:]))
+    except R2CError as err:
+        print(f"r2c build-pairs: error: {err}", file=sys.stderr)
+        sys.exit(2)

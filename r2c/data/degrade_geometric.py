@@ -1,0 +1,133 @@
+"""The geometric degradation: a double reprojection through a random virtual camera (needs depth + intrinsics).
+
+For a frame G0 with z-depth D0 (metres) and intrinsics K0, a virtual camera is placed at a severity-scaled
+distance from the original one (0 to ``max_shift_m``), aimed back at the scene's centre (the median of the
+frame's 3D points). G0 is re-rendered into it with the runtime's own :func:`r2c.runtime.reproject`, and that
+re-render (with its depth) is re-rendered back into the original camera. What survives the round trip is
+exactly what the runtime's re-render would show of a view that moved that far: real disocclusions (surfaces
+the virtual camera did not see), cracks (where it saw the scene from farther or more obliquely) and out-of-view
+regions, in the pixel grid of G0. As in the appendix degradation, surviving pixels keep G0's values (so the
+input stays pixel-aligned with the target) and missing ones are black.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from r2c.data.degrade import AppendixConfig, Degradation, draw_severity
+
+
+@dataclass(frozen=True)
+class GeometricConfig:
+    """Ranges of the geometric degradation; the displacement scales linearly with the pair's severity."""
+
+    max_shift_m: float = 0.5  # virtual camera displacement at severity 1, metres
+    forward_scale: float = 0.5  # share of a displacement allowed along the optical axis (into the scene)
+    min_valid_depth: float = 0.05  # frames with less valid depth than this share fall back to the appendix warp
+    max_gap: int = 2  # reproject()'s crack closing, as the runtime uses it
+    depth_tolerance: float = 0.03
+
+
+def scene_centre(depth: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Median 3D point (metres, camera coordinates) of the valid pixels of ``depth`` (H, W) float32 with K (3x3)."""
+    rows, cols = np.nonzero(depth > 0)
+    z = depth[rows, cols].astype(np.float64)
+    x = (cols - k[0, 2]) / k[0, 0] * z
+    y = (rows - k[1, 2]) / k[1, 1] * z
+    return np.array([np.median(x), np.median(y), np.median(z)])
+
+
+def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """T_cam_virtual (4x4): a virtual camera at ``position`` looking at ``target`` (both in the original camera's
+    coordinates, OpenCV axes), with no roll relative to the original camera (its x axis stays horizontal)."""
+    forward = target - position
+    forward /= np.linalg.norm(forward)
+    down = np.array([0.0, 1.0, 0.0])
+    right = np.cross(down, forward)
+    if np.linalg.norm(right) < 1e-6:  # looking straight up or down: any horizontal right vector
+        right = np.array([1.0, 0.0, 0.0])
+    right /= np.linalg.norm(right)
+    new_down = np.cross(forward, right)
+    pose = np.eye(4)
+    pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, new_down, forward, position
+    return pose
+
+
+def sample_virtual_camera(
+    rng: np.random.Generator, centre: np.ndarray, severity: float, config: GeometricConfig
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """T_cam_virtual of a camera displaced by ``severity * max_shift_m`` in a random direction (the component
+    along the optical axis scaled by ``forward_scale``), aimed at ``centre``; and the drawn parameters."""
+    direction = rng.normal(size=3)
+    direction[2] *= config.forward_scale
+    direction /= np.linalg.norm(direction)
+    distance = severity * config.max_shift_m
+    position = direction * distance
+    # Never let the camera reach the scene centre itself.
+    reach = float(np.linalg.norm(centre))
+    if distance > 0.8 * reach:
+        position *= 0.8 * reach / distance
+    pose = look_at(position, centre)
+    return pose, {
+        "shift_m": round(float(np.linalg.norm(position)), 6),
+        "shift_direction": [round(float(v), 6) for v in direction],
+        "scene_centre_m": [round(float(v), 6) for v in centre],
+        "T_cam_virtual": [float(v) for v in pose.reshape(-1)],
+    }
+
+
+def degrade_geometric(
+    image: np.ndarray,
+    depth: np.ndarray,
+    k: np.ndarray,
+    rng: np.random.Generator,
+    severity: tuple[float, float],
+    config: GeometricConfig = GeometricConfig(),
+    shares: AppendixConfig = AppendixConfig(),
+) -> Degradation | None:
+    """The double-reprojection degradation of one frame.
+
+    image: uint8 (H, W, 3) RGB G0; depth: float32 (H, W) z-depth in metres aligned with it (<= 0 invalid);
+    k: 3x3 intrinsics of that image. severity: (lo, hi) in [0, 1], drawn per frame, with the clean and light
+    shares of ``shares``. Returns the degraded image, mask and parameters, or None when the frame has too little
+    valid depth (the caller then uses the appendix degradation).
+    """
+    from r2c.runtime import reproject
+
+    h, w = image.shape[:2]
+    if depth.shape != (h, w):
+        raise ValueError(f"depth {depth.shape} is not aligned with the image {image.shape}")
+    if float((depth > 0).mean()) < config.min_valid_depth:
+        return None
+    kind, s = draw_severity(rng, severity, shares)
+    params: dict[str, Any] = {"degradation": "geometric", "kind": kind, "severity": s}
+    if kind == "clean":
+        params.update(missing_fraction=0.0, shift_m=0.0)
+        return Degradation(image.copy(), np.zeros((h, w), dtype=bool), params)
+    centre = scene_centre(depth, k)
+    cam_virtual, drawn = sample_virtual_camera(rng, centre, s, config)
+    virtual_cam = np.linalg.inv(cam_virtual)
+    options = {"max_gap": config.max_gap, "depth_tolerance": config.depth_tolerance}
+    there = reproject(image, depth, k, k, virtual_cam, (h, w), **options)
+    back = reproject(there.image, there.depth, k, k, cam_virtual, (h, w), **options)
+    mask = ~back.valid
+    degraded = image.copy()
+    degraded[mask] = 0
+    params.update(
+        drawn,
+        virtual_missing_fraction=round(1.0 - float(there.valid.mean()), 6),
+        missing_fraction=round(float(mask.mean()), 6),
+    )
+    return Degradation(degraded, mask, params)
+
+
+def config_record(config: GeometricConfig) -> dict[str, Any]:
+    """The configuration as a JSON-serialisable dict."""
+    return asdict(config)
+
+
+__all__ = ["GeometricConfig", "degrade_geometric", "look_at", "math", "scene_centre"]

@@ -1,0 +1,176 @@
+"""Read a camera-shift set written by `r2c libero shifts` (numpy + OpenCV only: no simulator, no torch).
+
+Layout of a shift set folder (format ``r2c-shiftset`` version 1; see docs/libero.md):
+
+```
+SET/
+  manifest.json                     format, version, size, command, seed, conventions, scenes, items
+  scenes/<scene>/nominal_rgb.png    G0: the nominal (training) agentview camera, RGB
+  scenes/<scene>/nominal_depth.png  its z-depth, uint16 millimetres (0 = invalid)
+  scenes/<scene>/<item>_rgb.png     the shifted camera's RGB
+  scenes/<scene>/<item>_depth.png   the shifted camera's z-depth, uint16 millimetres (0 = invalid)
+```
+
+``manifest.json`` holds, per scene, the nominal camera (``K``, ``T_world_cam``) and, per item, the shifted camera
+(``K``, ``T_world_cam``), ``T_dst_src`` (shifted camera = source -> nominal camera = destination, OpenCV axes),
+the displacement of the camera centre in metres, the family and its parameters.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from r2c.errors import R2CError
+
+FORMAT = "r2c-shiftset"
+VERSION = 1
+MANIFEST = "manifest.json"
+
+
+@dataclass(frozen=True)
+class ShiftItem:
+    """One shifted view of a scene and what is needed to re-render it into the nominal camera.
+
+    Attributes:
+        scene: scene id (suite, task, initial state).
+        item: item id inside the scene.
+        nominal_rgb: G0, uint8 (H, W, 3), the nominal (training) camera's view.
+        nominal_depth: float32 (H, W) z-depth of G0 in metres, 0 where invalid.
+        shifted_rgb: uint8 (H, W, 3), the shifted camera's view.
+        depth: float32 (H, W) z-depth of the shifted view in metres, 0 where invalid.
+        K_src: (3, 3) float64 intrinsics of the shifted camera (OpenCV convention).
+        K_dst: (3, 3) float64 intrinsics of the nominal camera.
+        T_dst_src: (4, 4) float64: shifted-camera coordinates -> nominal-camera coordinates (metres).
+        displacement: distance (m) between the shifted and the nominal camera centres.
+        family: "shift" (the paper's displacement protocol) or a LIBERO-Plus family ("orbit", "distance", "yawpitch").
+        params: the family's parameters (for example ``direction``, ``azimuth_deg``, ``scale``, ``yaw_deg``).
+    """
+
+    scene: str
+    item: str
+    nominal_rgb: np.ndarray
+    nominal_depth: np.ndarray
+    shifted_rgb: np.ndarray
+    depth: np.ndarray
+    K_src: np.ndarray
+    K_dst: np.ndarray
+    T_dst_src: np.ndarray
+    displacement: float
+    family: str
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+def read_rgb_png(path: Path) -> np.ndarray:
+    """uint8 RGB (H, W, 3) from a PNG file."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise R2CError(f"cannot read shift-set image {path}: the file is missing or corrupt.")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_png(path: Path) -> np.ndarray:
+    """float32 metres (H, W) from a uint16 millimetre PNG (0 stays 0 = invalid)."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None or image.dtype != np.uint16 or image.ndim != 2:
+        raise R2CError(f"cannot read shift-set depth {path}: expected a single-channel 16-bit PNG.")
+    return image.astype(np.float32) / 1000.0
+
+
+class ShiftSet:
+    """A camera-shift set on disk: ``len(s)``, ``s[i]`` -> :class:`ShiftItem`, iteration in manifest order.
+
+    Args:
+        path: the shift set folder (holding ``manifest.json``).
+        family: keep only items of this family (None: all).
+        displacements: keep only items whose displacement (m) is within 1 mm of one of these (None: all).
+    """
+
+    def __init__(
+        self, path: str | Path, family: str | None = None, displacements: list[float] | None = None
+    ) -> None:
+        self.root = Path(path)
+        manifest_path = self.root / MANIFEST
+        if not manifest_path.is_file():
+            raise R2CError(f"{self.root} is not a shift set: it has no {MANIFEST} (make one with r2c libero shifts).")
+        try:
+            manifest = json.loads(manifest_path.read_text())
+        except json.JSONDecodeError as err:
+            raise R2CError(f"the shift-set manifest {manifest_path} is not valid JSON ({err.msg}).") from None
+        if manifest.get("format") != FORMAT or manifest.get("version") != VERSION:
+            raise R2CError(
+                f"{manifest_path} is not an {FORMAT} version {VERSION} manifest "
+                f"(found format {manifest.get('format')!r}, version {manifest.get('version')!r})."
+            )
+        self.manifest: dict[str, Any] = manifest
+        self.scenes: dict[str, dict[str, Any]] = {s["id"]: s for s in manifest["scenes"]}
+        items = manifest["items"]
+        if family is not None:
+            items = [it for it in items if it["family"] == family]
+        if displacements is not None:
+            items = [it for it in items if any(abs(it["displacement"] - d) < 1e-3 for d in displacements)]
+        self.items: list[dict[str, Any]] = items
+        self._nominal_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(H, W) of every image in the set."""
+        h, w = self.manifest["size"]
+        return int(h), int(w)
+
+    @property
+    def families(self) -> list[str]:
+        """Families present, in first-appearance order."""
+        return list(dict.fromkeys(it["family"] for it in self.items))
+
+    @property
+    def displacements(self) -> list[float]:
+        """Sorted distinct displacements (m), rounded to the millimetre."""
+        return sorted({round(float(it["displacement"]), 3) for it in self.items})
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def _nominal(self, scene_id: str) -> tuple[np.ndarray, np.ndarray]:
+        if scene_id not in self._nominal_cache:
+            folder = self.root / "scenes" / scene_id
+            # Keep a few scenes only: sets are read item by item, grouped by scene.
+            if len(self._nominal_cache) >= 4:
+                self._nominal_cache.pop(next(iter(self._nominal_cache)))
+            self._nominal_cache[scene_id] = (
+                read_rgb_png(folder / "nominal_rgb.png"),
+                read_depth_png(folder / "nominal_depth.png"),
+            )
+        return self._nominal_cache[scene_id]
+
+    def __getitem__(self, index: int) -> ShiftItem:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"shift-set index {index} out of range for {len(self)} items")
+        meta = self.items[index]
+        scene = self.scenes[meta["scene"]]
+        folder = self.root / "scenes" / meta["scene"]
+        nominal_rgb, nominal_depth = self._nominal(meta["scene"])
+        return ShiftItem(
+            scene=meta["scene"],
+            item=meta["id"],
+            nominal_rgb=nominal_rgb,
+            nominal_depth=nominal_depth,
+            shifted_rgb=read_rgb_png(folder / f"{meta['id']}_rgb.png"),
+            depth=read_depth_png(folder / f"{meta['id']}_depth.png"),
+            K_src=np.asarray(meta["K"], dtype=np.float64),
+            K_dst=np.asarray(scene["K"], dtype=np.float64),
+            T_dst_src=np.asarray(meta["T_dst_src"], dtype=np.float64),
+            displacement=float(meta["displacement"]),
+            family=str(meta["family"]),
+            params=dict(meta.get("params", {})),
+        )
+
+    def __iter__(self) -> Iterator[ShiftItem]:
+        for i in range(len(self)):
+            yield self[i]

@@ -1,0 +1,330 @@
+"""`r2c export onnx CHECKPOINT --out FILE.onnx [--opset N] [--fp16]`: a verified ONNX model for the runtime.
+
+Steps: load ``R2CModule.load_from_checkpoint(CHECKPOINT).net``; export it with dynamic batch, height and width
+(TorchScript-based exporter: NAFNet's pad-to-multiple and crop stay dynamic in the graph, and LayerNorm2d
+becomes the opset-17 ``LayerNormalization`` op); run ``onnx.checker``; run ONNX Runtime against PyTorch at an
+odd size (250x318) and at 224x224 and fail (exit 2) when the largest absolute error passes 1e-3; embed the
+metadata that ``r2c.runtime.Restorer`` reads; write the file atomically.
+
+``--fp16`` exports a half-precision graph (float32 inputs and outputs, casts inside) with LayerNorm kept in
+float32, since NAFNet's activations can overflow a half-precision variance. It is checked against the float32
+PyTorch model and its error printed; it fails above 5e-2 (visible damage on a 0-255 image is > 1/255 = 4e-3
+per channel on average, 5e-2 is ~13 grey levels at the worst pixel). Note ONNX Runtime's CPU provider emulates
+most fp16 kernels with casts, so fp16 is for GPU providers; on a CPU use the float32 model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import datetime as dt
+import hashlib
+import io
+import json
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r2c.atomic import atomic_write_bytes
+from r2c.errors import R2CError
+
+FP32_TOLERANCE = 1e-3
+FP16_TOLERANCE = 5e-2
+CHECK_SIZES: tuple[tuple[int, int, int], ...] = ((1, 250, 318), (2, 224, 224))  # (batch, height, width)
+MIN_OPSET = 17  # LayerNormalization
+
+
+@dataclass
+class ExportReport:
+    """What an export did: where it wrote, and the largest absolute errors it measured per check size."""
+
+    out: Path
+    opset: int
+    precision: str
+    errors: dict[str, float] = field(default_factory=dict)
+    fp16_errors: dict[str, float] = field(default_factory=dict)
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+
+def _json_safe(value: Any) -> Any:
+    """Hyper-parameters as plain JSON (tuples -> lists, paths and other objects -> str)."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, bool | int | str) or value is None:
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def _read_json(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text()) if path.is_file() else None
+    except (OSError, ValueError):
+        return None
+
+
+def _provenance(raw: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
+    """Recipe, training state and training data provenance, from the checkpoint and the files next to it."""
+    hparams = _json_safe(dict(raw.get("hyper_parameters") or {}))
+    data = _json_safe(dict(raw.get("datamodule_hyper_parameters") or {}))
+    run_dir = checkpoint.parent
+    config_yaml = run_dir / "config.yaml"
+    recipe: dict[str, Any] = {"config_file": None}
+    if config_yaml.is_file():
+        text = config_yaml.read_text(errors="replace")
+        recipe = {"config_file": config_yaml.name, "config_yaml": text}
+        for line in text.splitlines():  # the run name, without a YAML dependency here
+            if line.startswith("name:"):
+                recipe["name"] = line.split(":", 1)[1].split("#")[0].strip().strip("'\"") or None
+    store: dict[str, Any] | None = None
+    root = data.get("root")
+    if isinstance(root, str):
+        manifest = _read_json(Path(root) / "manifest.json")
+        store = {"root": root, "found": manifest is not None}
+        if manifest is not None:
+            store.update(
+                num_pairs=manifest.get("num_pairs"),
+                source=_json_safe(manifest.get("source")),
+                build=_json_safe(manifest.get("build")),
+            )
+    return {
+        "recipe": recipe,
+        "training": {
+            "global_step": raw.get("global_step"),
+            "epoch": raw.get("epoch"),
+            "lightning_version": raw.get("pytorch-lightning_version"),
+            "hparams": hparams,
+            "val_metrics": _read_json(run_dir / "val_metrics.json"),
+        },
+        "data": {"datamodule": data, "pair_store": store},
+    }
+
+
+def _load(checkpoint: Path) -> tuple[Any, dict[str, Any]]:
+    """(NAFNet in eval mode on the CPU, the raw checkpoint dict)."""
+    import torch
+
+    from r2c.train.module import R2CModule
+
+    if not checkpoint.is_file():
+        raise R2CError(f"checkpoint {checkpoint} does not exist.")
+    try:
+        raw = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    except Exception as err:
+        raise R2CError(f"cannot read checkpoint {checkpoint}: {str(err).splitlines()[0][:200]}") from err
+    if not isinstance(raw, dict) or "state_dict" not in raw or "hyper_parameters" not in raw:
+        raise R2CError(f"{checkpoint} is not a Lightning checkpoint of r2c train (no state_dict/hyper_parameters).")
+    try:
+        module = R2CModule.load_from_checkpoint(checkpoint, map_location="cpu")
+    except R2CError:
+        raise
+    except Exception as err:
+        raise R2CError(f"cannot load {checkpoint} as an R2CModule: {str(err).splitlines()[0][:200]}") from err
+    return module.net.float().eval(), raw
+
+
+class _HalfNet:
+    """Builds the fp16 twin of a NAFNet: half weights and activations, LayerNorm in float32, float32 I/O."""
+
+    @staticmethod
+    def build(net: Any) -> Any:
+        import torch
+
+        from r2c.model.nafnet import LayerNorm2d
+
+        class FloatLayerNorm(torch.nn.Module):
+            def __init__(self, norm: torch.nn.Module) -> None:
+                super().__init__()
+                self.norm = norm.float()
+
+            def forward(self, x: torch.Tensor) -> torch.Tensor:
+                return self.norm(x.float()).to(x.dtype)
+
+        class HalfWrapper(torch.nn.Module):
+            def __init__(self, inner: torch.nn.Module) -> None:
+                super().__init__()
+                self.net = inner
+
+            def forward(self, x: torch.Tensor) -> torch.Tensor:
+                return self.net(x.half()).float()
+
+        half = copy.deepcopy(net).half()
+        for module in list(half.modules()):
+            for name, child in list(module.named_children()):
+                if isinstance(child, LayerNorm2d):
+                    setattr(module, name, FloatLayerNorm(child))
+        return HalfWrapper(half).eval()
+
+
+def _export_bytes(model: Any, opset: int) -> bytes:
+    import torch
+
+    dims = {0: "batch", 2: "height", 3: "width"}
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        # The TorchScript exporter warns that it is deprecated and about traced shape arithmetic; the dynamic
+        # pad/crop is checked numerically at two sizes below instead.
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            model,
+            (torch.rand(1, 3, 64, 64),),
+            buffer,
+            input_names=["input"],
+            output_names=["output"],
+            dynamic_axes={"input": dims, "output": dims},
+            opset_version=opset,
+            do_constant_folding=True,
+            dynamo=False,
+        )
+    return buffer.getvalue()
+
+
+def _compare(onnx_bytes: bytes, net: Any, seed: int = 0) -> dict[str, float]:
+    """Largest |ORT - PyTorch fp32| per check size, on seeded random images in [0, 1]."""
+    import onnxruntime as ort
+    import torch
+
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+    session = ort.InferenceSession(onnx_bytes, sess_options=options, providers=["CPUExecutionProvider"])
+    gen = torch.Generator().manual_seed(seed)
+    errors = {}
+    for n, h, w in CHECK_SIZES:
+        x = torch.rand(n, 3, h, w, generator=gen)
+        with torch.no_grad():
+            ref = net(x).numpy()
+        (y,) = session.run(None, {"input": x.numpy()})
+        if y.shape != ref.shape:
+            raise R2CError(f"the ONNX graph returned shape {y.shape} for input {tuple(x.shape)}; expected {ref.shape}.")
+        errors[f"{n}x3x{h}x{w}"] = float(np.abs(y - ref).max())
+    return errors
+
+
+def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = MIN_OPSET, fp16: bool = False) -> ExportReport:
+    """Export ``checkpoint``'s NAFNet to ``out`` (see the module docstring); returns the measured errors.
+
+    Raises R2CError for a missing/bad checkpoint, a failing checker, or errors above the tolerances.
+    """
+    import onnx
+    import torch
+
+    import r2c
+
+    checkpoint, out = Path(checkpoint), Path(out)
+    if opset < MIN_OPSET:
+        raise R2CError(f"--opset must be at least {MIN_OPSET} (LayerNormalization), got {opset}.")
+    if out.suffix != ".onnx":
+        raise R2CError(f"--out must name a .onnx file, got {out}.")
+    if out.is_dir():
+        raise R2CError(f"--out {out} is a folder; give a file name ending in .onnx.")
+    torch.manual_seed(0)
+    net, raw = _load(checkpoint)
+    config = net.config
+
+    graph32 = _export_bytes(net, opset)
+    errors = _compare(graph32, net)
+    worst = max(errors.values())
+    if not worst <= FP32_TOLERANCE:  # also catches NaN
+        raise R2CError(
+            f"ONNX Runtime and PyTorch disagree: max abs error {worst:.3g} > {FP32_TOLERANCE:g} "
+            f"({', '.join(f'{k}: {v:.3g}' for k, v in errors.items())})."
+        )
+    graph, fp16_errors = graph32, {}
+    if fp16:
+        graph = _export_bytes(_HalfNet.build(net), opset)
+        fp16_errors = _compare(graph, net)
+        worst16 = max(fp16_errors.values())
+        if not worst16 <= FP16_TOLERANCE:
+            raise R2CError(
+                f"the fp16 graph is too far from fp32: max abs error {worst16:.3g} > {FP16_TOLERANCE:g}; "
+                "export without --fp16."
+            )
+
+    model = onnx.load_from_string(graph)
+    try:
+        onnx.checker.check_model(model, full_check=True)
+    except onnx.checker.ValidationError as err:
+        raise R2CError(f"onnx.checker rejects the exported graph: {str(err).splitlines()[0][:300]}") from err
+    from r2c.model import preset_name
+
+    metadata = {
+        "format": "r2c-onnx",
+        "format_version": 1,
+        "r2c_version": r2c.__version__,
+        "preset": preset_name(config),
+        "config": config.to_dict(),
+        "precision": "fp16" if fp16 else "fp32",
+        "input_name": "input",
+        "output_name": "output",
+        "layout": "NCHW",
+        "channels": "RGB",
+        "dtype": "float32",
+        "input_range": [0.0, 1.0],
+        "output_clamp": [0.0, 1.0],
+        "padding_multiple": int(net.padder_size),
+        "pads_internally": True,
+        "dynamic_axes": ["batch", "height", "width"],
+        "opset": opset,
+        "checks": {
+            "fp32_max_abs_error": errors,
+            "fp32_tolerance": FP32_TOLERANCE,
+            **({"fp16_max_abs_error": fp16_errors, "fp16_tolerance": FP16_TOLERANCE} if fp16 else {}),
+        },
+        "checkpoint": {
+            "file": checkpoint.name,
+            "sha256": hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
+        },
+        "exported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "torch_version": torch.__version__,
+        "onnx_version": onnx.__version__,
+        **_provenance(raw, checkpoint),
+    }
+    del model.metadata_props[:]
+    entries = {
+        "r2c": json.dumps(metadata, sort_keys=True),
+        "r2c_version": r2c.__version__,
+        "preset": str(metadata["preset"]),
+        "input_range": "0,1",
+        "padding_multiple": str(metadata["padding_multiple"]),
+    }
+    for key, value in entries.items():
+        model.metadata_props.add(key=key, value=value)
+    model.producer_name, model.producer_version = "r2c", r2c.__version__
+    atomic_write_bytes(out, model.SerializeToString())
+    return ExportReport(out, opset, metadata["precision"], errors, fp16_errors, metadata)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="r2c export onnx",
+        description="Export a trained R2C checkpoint to ONNX (dynamic batch/height/width), verified against "
+        "PyTorch with ONNX Runtime, with the metadata the runtime needs embedded.",
+    )
+    parser.add_argument("checkpoint", type=Path, help="Lightning checkpoint written by r2c train (e.g. last.ckpt)")
+    parser.add_argument("--out", type=Path, required=True, help="output .onnx file (written atomically)")
+    parser.add_argument("--opset", type=int, default=MIN_OPSET, help=f"ONNX opset (>= {MIN_OPSET}; default %(default)s)")
+    parser.add_argument("--fp16", action="store_true", help="half-precision graph (LayerNorm in fp32), for GPUs")
+    return parser
+
+
+def main(argv: Sequence[str]) -> int:
+    args = build_parser().parse_args(list(argv))
+    report = export_onnx(args.checkpoint, args.out, opset=args.opset, fp16=args.fp16)
+    for size, err in report.errors.items():
+        print(f"fp32 check {size}: max abs error ORT vs PyTorch {err:.3g} (tolerance {FP32_TOLERANCE:g})")
+    for size, err in report.fp16_errors.items():
+        print(f"fp16 check {size}: max abs error fp16 ORT vs fp32 PyTorch {err:.3g} (tolerance {FP16_TOLERANCE:g})")
+    meta = report.metadata
+    print(
+        f"wrote {report.out} ({report.out.stat().st_size / 1e6:.2f} MB): preset {meta['preset']}, "
+        f"{report.precision}, opset {report.opset}, padding multiple {meta['padding_multiple']}"
+    )
+    return 0

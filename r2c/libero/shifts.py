@@ -1,0 +1,425 @@
+"""`r2c libero shifts`: camera-shift sets from LIBERO scenes (the nominal view and shifted RGB-D views).
+
+Families of camera moves:
+- ``shift`` (the paper's LIBERO protocol): the external camera centre moves by a displacement d (0.0 .. 0.9 m),
+  in a random direction, at several random positions per d, and is aimed back at the table centre (the point where
+  the nominal optical axis meets the work surface) with no roll. The wrist camera is untouched.
+- LIBERO-Plus families (Fei et al.; FACTS.md): ``orbit`` rotates the whole camera pose about the world z axis by
+  1-75 deg (either sign), after an optional 15 deg elevation about a y-parallel axis through the pivot (0, 0, 0.8);
+  ``distance`` scales the camera's offset from the pivot by 1.15-2.0 keeping its orientation; ``yawpitch`` turns
+  the camera in place by a yaw (about world z) and a pitch (about the camera x axis) of 2-10 deg each, either sign.
+
+The output format is read by :class:`r2c.evaluation.shiftset.ShiftSet` (re-exported here), which needs no simulator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.errors import R2CError
+from r2c.evaluation.shiftset import FORMAT, MANIFEST, VERSION, ShiftItem, ShiftSet
+from r2c.libero.env import (
+    AGENTVIEW,
+    ALLOWED_SUITES,
+    LiberoScene,
+    axis_angle_matrix,
+    check_suite,
+    look_at,
+    num_tasks,
+    resolve_task,
+)
+from r2c.libero.record import EpisodePlan, parse_index_list, plan_episodes
+
+__all__ = ["FAMILIES", "ShiftItem", "ShiftSet", "main"]
+
+FAMILIES = ("shift", "orbit", "distance", "yawpitch")
+DEFAULT_DISPLACEMENTS = tuple(round(0.1 * i, 1) for i in range(10))
+LIBERO_PLUS_PIVOT = (0.0, 0.0, 0.8)
+MAX_ATTEMPTS = 60
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Camera moves (numpy only)
+# ----------------------------------------------------------------------------------------------------------------
+def table_target(T_world_cam: np.ndarray, surface_z: float) -> np.ndarray:
+    """The point (3,) where the camera's optical axis meets the horizontal plane z = ``surface_z``."""
+    centre, axis = T_world_cam[:3, 3], T_world_cam[:3, 2]
+    if axis[2] > -1e-6:
+        raise R2CError("the nominal camera does not look down at the work surface, so it has no table centre.")
+    return centre + (surface_z - centre[2]) / axis[2] * axis
+
+
+def shifted_pose(
+    T_nominal: np.ndarray, target: np.ndarray, displacement: float, rng: np.random.Generator, surface_z: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """A camera ``displacement`` m from the nominal centre in a uniformly random direction, aimed at ``target``.
+
+    Returns (T_world_cam, direction). The caller rejects views that the scene blocks; this only keeps the camera
+    at least 25 cm above the work surface and 35 cm away from the target.
+    """
+    centre = T_nominal[:3, 3]
+    for _ in range(1000):
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        eye = centre + displacement * direction
+        if eye[2] >= surface_z + 0.25 and np.linalg.norm(eye - target) >= 0.35:
+            return look_at(eye, target), direction
+    raise R2CError(f"found no camera position {displacement} m from the nominal one above the table.")
+
+
+def _rotate_pose_about_axis(T: np.ndarray, axis: np.ndarray, angle_deg: float, point: np.ndarray) -> np.ndarray:
+    """Rigidly rotate a pose (position and orientation) by ``angle_deg`` about the line (``point``, ``axis``)."""
+    R = axis_angle_matrix(axis, math.radians(angle_deg))
+    out = np.eye(4)
+    out[:3, :3] = R @ T[:3, :3]
+    out[:3, 3] = R @ (T[:3, 3] - point) + point
+    return out
+
+
+def orbit_pose(T_nominal: np.ndarray, azimuth_deg: float, elevation_deg: float, pivot: np.ndarray) -> np.ndarray:
+    """LIBERO-Plus "position": optional elevation about a y-parallel axis through the pivot, then azimuth about z.
+
+    A positive elevation raises a camera that sits at +x of the pivot (it rotates about -y).
+    """
+    pivot = np.asarray(pivot, dtype=np.float64)
+    T = T_nominal
+    if elevation_deg:
+        T = _rotate_pose_about_axis(T, np.array([0.0, -1.0, 0.0]), elevation_deg, pivot)
+    return _rotate_pose_about_axis(T, np.array([0.0, 0.0, 1.0]), azimuth_deg, np.array([pivot[0], pivot[1], 0.0]))
+
+
+def distance_pose(T_nominal: np.ndarray, scale: float, pivot: np.ndarray) -> np.ndarray:
+    """LIBERO-Plus "distance": the camera's offset from the pivot scaled by ``scale``, orientation kept."""
+    pivot = np.asarray(pivot, dtype=np.float64)
+    out = T_nominal.copy()
+    out[:3, 3] = pivot + scale * (T_nominal[:3, 3] - pivot)
+    return out
+
+
+def yawpitch_pose(T_nominal: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """LIBERO-Plus "orientation": yaw about world z, then pitch about the camera's x axis; position kept."""
+    out = T_nominal.copy()
+    R = axis_angle_matrix([0.0, 0.0, 1.0], math.radians(yaw_deg)) @ T_nominal[:3, :3]
+    out[:3, :3] = R @ axis_angle_matrix([1.0, 0.0, 0.0], math.radians(pitch_deg))
+    return out
+
+
+def sample_plus(
+    family: str, T_nominal: np.ndarray, pivot: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Draw one LIBERO-Plus camera of ``family`` (ranges of the released LIBERO-Plus instances)."""
+    if family == "orbit":
+        azimuth = float(rng.integers(1, 76)) * float(rng.choice([-1.0, 1.0]))
+        elevation = float(rng.choice([0.0, 15.0]))
+        return orbit_pose(T_nominal, azimuth, elevation, pivot), {"azimuth_deg": azimuth, "elevation_deg": elevation}
+    if family == "distance":
+        scale = round(float(rng.uniform(1.15, 2.0)), 3)
+        return distance_pose(T_nominal, scale, pivot), {"scale": scale}
+    if family == "yawpitch":
+        yaw, pitch = (float(rng.choice([2, 4, 6, 8, 10])) * float(rng.choice([-1.0, 1.0])) for _ in range(2))
+        return yawpitch_pose(T_nominal, yaw, pitch), {"yaw_deg": yaw, "pitch_deg": pitch}
+    raise R2CError(f"unknown camera family '{family}'; choose from: {', '.join(FAMILIES)}.")
+
+
+def view_is_usable(depth: np.ndarray, target_distance: float) -> bool:
+    """Reject renders from inside or right behind scene geometry (walls, cabinets, the robot).
+
+    A usable view has almost no surface closer than 15 cm and its central region is not blocked by something
+    much nearer than the point the camera aims at.
+    """
+    h, w = depth.shape
+    valid = depth > 0
+    if np.mean(valid & (depth < 0.15)) > 0.02:
+        return False
+    centre = depth[2 * h // 5 : 3 * h // 5 + 1, 2 * w // 5 : 3 * w // 5 + 1]
+    return bool(np.median(centre) > 0.5 * target_distance)
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# Writing
+# ----------------------------------------------------------------------------------------------------------------
+def encode_rgb_png(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a PNG")
+    return buf.tobytes()
+
+
+def encode_depth_png(depth: np.ndarray) -> bytes:
+    """uint16 millimetre PNG of a float32 metre depth map; invalid or beyond 65.535 m -> 0."""
+    mm = np.where(np.isfinite(depth) & (depth > 0), np.rint(depth * 1000.0), 0.0)
+    mm[mm > 65535] = 0
+    ok, buf = cv2.imencode(".png", mm.astype(np.uint16))
+    if not ok:
+        raise RuntimeError("OpenCV failed to encode a PNG")
+    return buf.tobytes()
+
+
+@dataclass(frozen=True)
+class ShiftConfig:
+    """Validated settings of one shift set."""
+
+    out: Path
+    plan: tuple[EpisodePlan, ...]
+    families: tuple[str, ...]
+    displacements: tuple[float, ...]
+    positions: int
+    height: int
+    width: int
+    seed: int
+    arm_steps: int
+    pivot: tuple[float, float, float]
+
+
+def _scene_cameras(
+    scene: LiberoScene, config: ShiftConfig, rng: np.random.Generator
+) -> tuple[dict[str, Any], list[tuple[dict[str, Any], Any]]]:
+    """Render the nominal view and every shifted view of the current scene state."""
+    nominal = scene.render_rgbd(AGENTVIEW)
+    T_nom = nominal.T_world_cam
+    target = table_target(T_nom, scene.surface_height)
+    target_distance = float(np.linalg.norm(target - T_nom[:3, 3]))
+    T_nom_inv = np.linalg.inv(T_nom)
+    pivot = np.asarray(config.pivot)
+    views: list[tuple[dict[str, Any], Any]] = []
+
+    def accept(T: np.ndarray) -> Any | None:
+        scene.set_pose(AGENTVIEW, T)
+        view = scene.render_rgbd(AGENTVIEW)
+        distance = float(np.linalg.norm(target - T[:3, 3]))
+        return view if view_is_usable(view.depth, min(distance, 4 * target_distance)) else None
+
+    for family in config.families:
+        jobs: list[tuple[float | None, int]] = []
+        if family == "shift":
+            jobs = [(d, k) for d in config.displacements for k in range(1 if d == 0 else config.positions)]
+        else:
+            jobs = [(None, k) for k in range(config.positions)]
+        for d, k in jobs:
+            for attempt in range(1, MAX_ATTEMPTS + 1):
+                if family == "shift":
+                    assert d is not None
+                    if d == 0:
+                        T, params = T_nom.copy(), {"direction": [0.0, 0.0, 0.0]}
+                    else:
+                        T, direction = shifted_pose(T_nom, target, d, rng, scene.surface_height)
+                        params = {"direction": [round(float(x), 6) for x in direction]}
+                else:
+                    T, params = sample_plus(family, T_nom, pivot, rng)
+                view = nominal if (family == "shift" and d == 0) else accept(T)
+                if view is not None:
+                    break
+            else:
+                raise R2CError(
+                    f"found no unblocked camera for family {family} (displacement {d}) in {MAX_ATTEMPTS} tries in "
+                    f"{scene.task.suite} task {scene.task.index}; try other scenes or smaller moves."
+                )
+            moved = float(np.linalg.norm(T[:3, 3] - T_nom[:3, 3]))
+            name = f"{family}_{d:.1f}m_p{k}" if family == "shift" else f"{family}_p{k}"
+            meta = {
+                "id": name,
+                "family": family,
+                "displacement": round(moved, 6),
+                "nominal_displacement": d,
+                "position": k,
+                "params": params,
+                "attempts": attempt,
+                "K": view.K.tolist(),
+                "T_world_cam": T.tolist(),
+                "T_dst_src": (T_nom_inv @ T).tolist(),
+            }
+            views.append((meta, view))
+    scene.restore_pose(AGENTVIEW)
+    scene_meta = {"K": nominal.K.tolist(), "T_world_cam": T_nom.tolist(), "target": target.tolist()}
+    return {**scene_meta, "_nominal": nominal}, views
+
+
+def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = False) -> Path:
+    """Write the shift set described by ``config`` (to a temporary folder, renamed at the end)."""
+    from tqdm import tqdm
+
+    from r2c.libero.motion import ScriptedPath
+
+    tmp = config.out.parent / f".{config.out.name}.partial-{os.getpid()}"
+    config.out.parent.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    scenes_meta: list[dict[str, Any]] = []
+    items_meta: list[dict[str, Any]] = []
+    scene: LiberoScene | None = None
+    try:
+        tmp.mkdir()
+        for plan in tqdm(config.plan, unit="scene", disable=quiet, desc="shifts"):
+            task = resolve_task(plan.suite, plan.task_index, allow_heldout=True)  # checked in _validate
+            if scene is None or scene.task != task:
+                if scene is not None:
+                    scene.close()
+                scene = LiberoScene(task, config.height, config.width)
+            scene.reset(plan.init_state, seed=plan.motion_seed)
+            rng = np.random.default_rng(plan.motion_seed)
+            if config.arm_steps:  # move the arm off its home pose so scenes differ in more than objects
+                start = scene.eef_pose()
+                path = ScriptedPath(*start, scene.surface_height, config.arm_steps, scene.control_freq, rng)
+                for step in range(config.arm_steps):
+                    scene.step(path.action(step, *scene.eef_pose()))
+            scene_id = f"{plan.suite}_t{plan.task_index:02d}_s{plan.init_state:02d}"
+            info, views = _scene_cameras(scene, config, rng)
+            nominal = info.pop("_nominal")
+            folder = tmp / "scenes" / scene_id
+            atomic_write_bytes(folder / "nominal_rgb.png", encode_rgb_png(nominal.rgb))
+            atomic_write_bytes(folder / "nominal_depth.png", encode_depth_png(nominal.depth))
+            for meta, view in views:
+                atomic_write_bytes(folder / f"{meta['id']}_rgb.png", encode_rgb_png(view.rgb))
+                atomic_write_bytes(folder / f"{meta['id']}_depth.png", encode_depth_png(view.depth))
+                items_meta.append({"scene": scene_id, **meta})
+            scenes_meta.append(
+                {
+                    "id": scene_id,
+                    "suite": plan.suite,
+                    "task_index": plan.task_index,
+                    "task_name": task.name,
+                    "language": task.language,
+                    "init_state": plan.init_state,
+                    "seed": plan.motion_seed,
+                    "arm_steps": config.arm_steps,
+                    "surface_z": scene.surface_height,
+                    **info,
+                }
+            )
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "tool": "r2c libero shifts",
+            "argv": list(argv),
+            "seed": config.seed,
+            "size": [config.height, config.width],
+            "families": list(config.families),
+            "displacements": list(config.displacements),
+            "positions": config.positions,
+            "pivot": list(config.pivot),
+            "conventions": {
+                "images": "uint8 RGB PNG, rows top to bottom",
+                "depth": "uint16 PNG, z-depth along the optical axis in millimetres, 0 = invalid",
+                "K": "3x3 OpenCV intrinsics: x right, y down, pixel centres at integer coordinates",
+                "T_world_cam": "4x4 OpenCV camera (x right, y down, z forward) -> world, metres",
+                "T_dst_src": "4x4 shifted camera (source) -> nominal camera (destination): inv(T_world_nominal) @ "
+                "T_world_shifted",
+                "displacement": "distance between the shifted and nominal camera centres, metres",
+            },
+            "scenes": scenes_meta,
+            "items": items_meta,
+        }
+        atomic_write_json(tmp / MANIFEST, manifest)
+        os.replace(tmp, config.out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    finally:
+        if scene is not None:
+            scene.close()
+    if not quiet:
+        seconds = time.perf_counter() - started
+        print(f"wrote {len(items_meta)} shifted views of {len(scenes_meta)} scenes in {seconds:.1f} s -> {config.out}")
+    return config.out
+
+
+# ----------------------------------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="r2c libero shifts",
+        description="Make a camera-shift set: for LIBERO scenes, the nominal agentview RGB-D (G0) and shifted "
+        "external-camera RGB-D views with intrinsics and poses relative to the nominal camera.",
+    )
+    parser.add_argument("--out", required=True, type=Path, help="shift-set folder to create (must not exist)")
+    parser.add_argument("--suites", nargs="+", default=list(ALLOWED_SUITES), help="LIBERO suites (default: all 4)")
+    parser.add_argument("--tasks", nargs="+", default=None, help="task indices (e.g. 0 3 5-7) per suite; default all")
+    parser.add_argument(
+        "--init-states", nargs="+", default=["40-49"],
+        help="initial-state indices (default %(default)s, kept out of recordings made with the default 0-39)",
+    )  # fmt: skip
+    parser.add_argument("--scenes", type=int, default=1, help="number of (suite, task, state) scenes (default 1)")
+    parser.add_argument(
+        "--families", nargs="+", default=["shift"], choices=FAMILIES,
+        help="camera-move families: shift (the paper's protocol) and the LIBERO-Plus orbit, distance, yawpitch",
+    )  # fmt: skip
+    parser.add_argument(
+        "--displacements", nargs="+", type=float, default=list(DEFAULT_DISPLACEMENTS),
+        help="displacements in metres for the shift family (default 0.0 .. 0.9 step 0.1)",
+    )  # fmt: skip
+    parser.add_argument("--positions", type=int, default=3, help="random positions per displacement or family")
+    parser.add_argument("--size", nargs=2, type=int, default=[128, 128], metavar=("H", "W"), help="image size")
+    parser.add_argument("--arm-steps", type=int, default=20, help="scripted arm steps before rendering (default 20)")
+    parser.add_argument(
+        "--pivot", nargs=3, type=float, default=list(LIBERO_PLUS_PIVOT), metavar=("X", "Y", "Z"),
+        help="pivot of the LIBERO-Plus orbit and distance families (default 0 0 0.8)",
+    )  # fmt: skip
+    parser.add_argument("--seed", type=int, default=0, help="seed of the scene choice and the camera positions")
+    parser.add_argument(
+        "--allow-heldout-suite", action="store_true",
+        help="allow libero_90 (held out: such a set must never be used for training or tuning)",
+    )  # fmt: skip
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    return parser
+
+
+def _validate(args: argparse.Namespace) -> ShiftConfig:
+    for suite in args.suites:
+        check_suite(suite, args.allow_heldout_suite)
+    if len(set(args.suites)) != len(args.suites):
+        raise R2CError("each suite may be given only once in --suites.")
+    height, width = args.size
+    if not (16 <= height <= 1024 and 16 <= width <= 1024):
+        raise R2CError(f"--size {height} {width} is out of range; use 16..1024 pixels per side.")
+    if args.scenes < 1 or args.positions < 1:
+        raise R2CError("--scenes and --positions must be at least 1.")
+    if args.arm_steps < 0:
+        raise R2CError("--arm-steps must not be negative.")
+    bad = [d for d in args.displacements if not 0.0 <= d <= 2.0]
+    if bad:
+        raise R2CError(f"displacement {bad[0]} m is out of range; use 0.0 to 2.0 m.")
+    out = args.out.expanduser().absolute()
+    if out.exists():
+        raise R2CError(f"output folder {out} already exists; choose a new --out or remove it first.")
+    tasks = None if args.tasks is None else parse_index_list(args.tasks, "task index")
+    states = parse_index_list(args.init_states, "initial state")
+    if max(states) >= 50:
+        raise R2CError(f"initial state {max(states)} is out of range; LIBERO tasks have initial states 0..49.")
+    counts = {suite: num_tasks(suite, args.allow_heldout_suite) for suite in args.suites}
+    plan = plan_episodes(args.suites, tasks, states, args.scenes, args.seed, counts)
+    return ShiftConfig(
+        out=out,
+        plan=tuple(plan),
+        families=tuple(dict.fromkeys(args.families)),
+        displacements=tuple(sorted({round(d, 4) for d in args.displacements})),
+        positions=args.positions,
+        height=height,
+        width=width,
+        seed=args.seed,
+        arm_steps=args.arm_steps,
+        pivot=tuple(args.pivot),
+    )
+
+
+def main(argv: Sequence[str]) -> int:
+    args = build_parser().parse_args(list(argv))
+    config = _validate(args)
+    make_shift_set(config, argv=["r2c", "libero", "shifts", *argv], quiet=args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

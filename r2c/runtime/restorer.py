@@ -1,0 +1,196 @@
+"""R2C restoration through ONNX Runtime: uint8 RGB images in, restored uint8 RGB images out. No torch.
+
+The ONNX file comes from ``r2c export onnx``, which embeds a JSON metadata entry (key ``r2c``) that says what the
+graph expects: float32 NCHW RGB in ``input_range`` (``[0, 1]``), any size, and whether the graph pads to its
+``padding_multiple`` itself. The Restorer reads it, so a robot needs only the .onnx file.
+
+Threads (ONNX Runtime session options):
+- ``threads`` sets ``intra_op_num_threads``, the threads one convolution is split over. None keeps ONNX
+  Runtime's default (one per physical core). On a robot computer that also runs the policy, give R2C fewer
+  cores than the machine has (e.g. 1-2) so the two do not fight over them.
+- ``inter_op_threads`` (default 1) runs independent graph branches in parallel; NAFNet is one chain, so more
+  than 1 only adds overhead. The session runs in sequential execution mode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r2c.errors import R2CError
+
+METADATA_KEY = "r2c"
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What the export recorded about the model (the ``r2c`` metadata entry, parsed).
+
+    input_range: (low, high) of the float input; images are scaled from [0, 255] to it and back.
+    padding_multiple: the graph needs H and W to be multiples of this unless ``pads_internally``.
+    pads_internally: the graph zero-pads to ``padding_multiple`` and crops back itself (r2c's NAFNet does).
+    preset: NAFNet preset name, or None for a custom architecture.
+    precision: "fp32" or "fp16" (the weights and activations inside; the graph's inputs stay float32).
+    raw: the whole metadata dict (r2c version, config, recipe, training data provenance, export checks).
+    """
+
+    input_range: tuple[float, float]
+    padding_multiple: int
+    pads_internally: bool
+    preset: str | None
+    precision: str
+    raw: dict[str, Any]
+
+
+def read_model_info(metadata: dict[str, str], path: str | os.PathLike[str]) -> ModelInfo:
+    """Parse the custom metadata map of an ONNX model exported by ``r2c export onnx``."""
+    text = metadata.get(METADATA_KEY)
+    if text is None:
+        raise R2CError(f"{path} has no '{METADATA_KEY}' metadata: export it with r2c export onnx.")
+    try:
+        raw = json.loads(text)
+        low, high = (float(v) for v in raw["input_range"])
+        multiple = int(raw["padding_multiple"])
+        info = ModelInfo(
+            input_range=(low, high),
+            padding_multiple=multiple,
+            pads_internally=bool(raw.get("pads_internally", False)),
+            preset=raw.get("preset"),
+            precision=str(raw.get("precision", "fp32")),
+            raw=raw,
+        )
+    except (ValueError, TypeError, KeyError) as err:
+        raise R2CError(f"{path} has unreadable r2c metadata ({err!r}): re-export it with r2c export onnx.") from err
+    if not high > low or multiple < 1:
+        raise R2CError(f"{path} has invalid r2c metadata: input_range {raw['input_range']}, padding {multiple}.")
+    if raw.get("layout", "NCHW") != "NCHW" or raw.get("channels", "RGB") != "RGB":
+        raise R2CError(f"{path} expects {raw.get('layout')} {raw.get('channels')} input; the Restorer feeds NCHW RGB.")
+    return info
+
+
+class Restorer:
+    """Runs an exported R2C model on uint8 RGB images of any size.
+
+    Args:
+        onnx_path: the .onnx file written by ``r2c export onnx``.
+        threads: ONNX Runtime intra-op threads; None = its default (one per physical core).
+        inter_op_threads: ONNX Runtime inter-op threads (1 is right for NAFNet's single chain).
+        providers: ONNX Runtime execution providers; None = CPU.
+
+    ``restore(image)`` and ``restore_batch(images)`` are safe to call from one thread at a time per Restorer
+    (ONNX Runtime sessions allow concurrent ``run`` calls, but the point is latency, not throughput).
+    """
+
+    def __init__(
+        self,
+        onnx_path: str | os.PathLike[str],
+        threads: int | None = None,
+        inter_op_threads: int = 1,
+        providers: Sequence[str] | None = None,
+    ) -> None:
+        import onnxruntime as ort  # a runtime dependency, imported here so `import r2c.runtime` stays light
+
+        path = Path(onnx_path)
+        if not path.is_file():
+            raise R2CError(f"ONNX model {path} does not exist (make one with r2c export onnx).")
+        if threads is not None and threads < 1:
+            raise R2CError(f"threads must be a positive integer or None, got {threads!r}.")
+        if inter_op_threads < 1:
+            raise R2CError(f"inter_op_threads must be a positive integer, got {inter_op_threads!r}.")
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 0 if threads is None else int(threads)
+        options.inter_op_num_threads = int(inter_op_threads)
+        options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.log_severity_level = 3  # errors only: ORT's warnings go to stderr on every load otherwise
+        try:
+            self.session = ort.InferenceSession(
+                str(path), sess_options=options, providers=list(providers or ["CPUExecutionProvider"])
+            )
+        except Exception as err:  # ORT raises its own exception types (InvalidProtobuf, Fail, ...)
+            raise R2CError(f"ONNX Runtime cannot load {path}: {str(err).splitlines()[0][:300]}") from err
+        self.path = path
+        self.info = read_model_info(self.session.get_modelmeta().custom_metadata_map, path)
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if len(inputs) != 1 or len(outputs) != 1:
+            raise R2CError(f"{path} must have one input and one output, got {len(inputs)} and {len(outputs)}.")
+        self._input, self._output = inputs[0].name, outputs[0].name
+        self._dtype = np.float16 if inputs[0].type == "tensor(float16)" else np.float32
+        self.threads = threads
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """The full metadata the export embedded (r2c version, preset, config, recipe, provenance, checks)."""
+        return self.info.raw
+
+    # ----- public -----
+    def restore(self, image: np.ndarray) -> np.ndarray:
+        """Restore one image: uint8 (H, W, 3) RGB -> uint8 (H, W, 3) RGB, any H and W >= 1."""
+        _check_image(image, "image")
+        return self._run(image[None])[0]
+
+    def restore_batch(self, images: Sequence[np.ndarray] | np.ndarray) -> np.ndarray | list[np.ndarray]:
+        """Restore several images in one graph run per size.
+
+        ``images``: a uint8 (N, H, W, 3) array, or a sequence of uint8 (H, W, 3) arrays. Returns a uint8
+        (N, H, W, 3) array for an array (or a sequence of equal-sized images), else a list in input order.
+        """
+        if isinstance(images, np.ndarray) and images.ndim == 4:
+            if images.dtype != np.uint8 or images.shape[-1] != 3 or 0 in images.shape[1:3]:
+                raise R2CError(f"images must be a uint8 (N, H, W, 3) array, got {images.dtype} {images.shape}.")
+            return self._run(images) if len(images) else images.copy()
+        items = list(images)
+        for i, image in enumerate(items):
+            _check_image(image, f"images[{i}]")
+        if not items:
+            return []
+        if len({im.shape for im in items}) == 1:
+            return self._run(np.stack(items))
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for i, image in enumerate(items):
+            groups.setdefault(image.shape, []).append(i)
+        out: dict[int, np.ndarray] = {}
+        for idx in groups.values():
+            out.update(zip(idx, self._run(np.stack([items[i] for i in idx])), strict=True))
+        return [out[i] for i in range(len(items))]
+
+    # ----- internals -----
+    def _run(self, batch: np.ndarray) -> np.ndarray:
+        """uint8 (N, H, W, 3) -> uint8 (N, H, W, 3) through the graph."""
+        n, h, w, _ = batch.shape
+        low, high = self.info.input_range
+        scale = (high - low) / 255.0
+        x = np.empty((n, 3, h, w), np.float32)
+        np.multiply(batch.transpose(0, 3, 1, 2), np.float32(scale), out=x, casting="unsafe")
+        if low:
+            x += np.float32(low)
+        m = self.info.padding_multiple
+        pad_h, pad_w = (-h) % m, (-w) % m
+        if (pad_h or pad_w) and not self.info.pads_internally:
+            # Zero padding on the bottom/right, as NAFNet's own check_image_size does; cropped off below.
+            x = np.pad(x, ((0, 0), (0, 0), (0, pad_h), (0, pad_w)))
+        if self._dtype != np.float32:
+            x = x.astype(self._dtype)
+        (y,) = self.session.run([self._output], {self._input: x})
+        y = np.asarray(y, dtype=np.float32)[:, :, :h, :w]
+        # Back to [0, 255], rounded to the nearest integer and clamped (the network's output is not clamped).
+        y -= np.float32(low)
+        y *= np.float32(1.0 / scale)
+        y += np.float32(0.5)
+        np.clip(y, 0.0, 255.0, out=y)
+        return np.ascontiguousarray(y.transpose(0, 2, 3, 1)).astype(np.uint8)
+
+
+def _check_image(image: object, name: str) -> None:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        desc = f"{image.dtype} array of shape {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
+        raise R2CError(f"{name} must be a uint8 RGB array of shape (H, W, 3), got {desc}.")
+    if image.shape[0] < 1 or image.shape[1] < 1:
+        raise R2CError(f"{name} is empty ({image.shape[0]}x{image.shape[1]}).")
+

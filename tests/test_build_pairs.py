@@ -1,0 +1,258 @@
+"""`r2c build-pairs` on real LeRobot datasets, run the way a user runs it (``r2c.cli.main`` or the console script)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from lerobot_fixtures import IMAGE_KEY, VIDEO_KEY, WRIST_KEY, FixtureSpec, corrupt_video, make_dataset, render_frame
+
+from r2c.cli import main as r2c_main
+from r2c.data.pair_store import PairStore
+
+REPO = Path(__file__).resolve().parents[1]
+R2C = REPO / ".venv" / "bin" / "r2c"
+EXAMPLE = REPO / "datasets" / "examples" / "libero-mini"
+
+
+def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
+    code = r2c_main(["build-pairs", *args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def store_files(root: Path) -> dict[str, bytes]:
+    """Every non-hidden file of a store, by relative path (hidden files are atomic-write leftovers)."""
+    return {
+        str(p.relative_to(root)): p.read_bytes()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and not any(part.startswith(".") for part in p.relative_to(root).parts)
+    }
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory) -> Path:
+    """3 episodes (6, 5, 7 frames), 64x64, video + wrist video + image camera."""
+    return make_dataset(tmp_path_factory.mktemp("lerobot") / "small")
+
+
+@pytest.fixture(scope="module")
+def longer(tmp_path_factory) -> Path:
+    """8 episodes of 12 frames, for worker-count and kill/resume runs."""
+    return make_dataset(tmp_path_factory.mktemp("lerobot") / "longer", FixtureSpec(episode_lengths=(12,) * 8))
+
+
+@pytest.fixture(scope="module")
+def small_store(small, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("stores") / "small"
+    code = r2c_main(["build-pairs", "--root", str(small), "--out", str(out), "--val-fraction", "0.34", "--seed", "7"])
+    assert code == 0
+    return out
+
+
+def test_video_camera_store(small, small_store):
+    store = PairStore(small_store)
+    assert len(store) == 6 + 5 + 7
+    metas = store.metas
+    assert {m["camera"] for m in metas} == {VIDEO_KEY}  # the default camera: first video key, not the wrist one
+    for i in range(len(store)):
+        pair = store[i]
+        inp, target, mask = pair["input"], pair["target"], pair["mask"]
+        assert inp.dtype == np.uint8 and inp.shape == (64, 64, 3) and mask.dtype == bool and mask.shape == (64, 64)
+        np.testing.assert_array_equal(inp[~mask], target[~mask])  # unmasked pixels stay aligned with G0
+        assert (inp[mask] == 0).all()  # every missing pixel is black
+        meta = pair["meta"]
+        for key in ("split", "episode_index", "frame_index", "seed", "severity", "degradation", "kind", "timestamp"):
+            assert key in meta
+        assert meta["root"] == str(small.resolve()) and meta["repo_id"] and meta["revision"]
+        # The target is the decoded frame (AV1 is lossy: close to the rendered scene, not equal).
+        rendered, _ = render_frame((64, 64), meta["episode_index"], meta["frame_index"])
+        assert np.abs(target.astype(int) - rendered).mean() < 8
+    # The split is by whole episodes and both splits exist.
+    by_episode: dict[int, set[str]] = {}
+    for m in metas:
+        by_episode.setdefault(m["episode_index"], set()).add(m["split"])
+    assert all(len(s) == 1 for s in by_episode.values())
+    assert {next(iter(s)) for s in by_episode.values()} == {"train", "val"}
+    assert len(PairStore(small_store, split="val")) + len(PairStore(small_store, split="train")) == len(store)
+    assert any(m["missing_fraction"] > 0 for m in metas)
+    manifest = json.loads((small_store / "manifest.json").read_text())
+    assert manifest["source"]["camera"] == VIDEO_KEY and manifest["num_pairs"] == len(store)
+    import cv2
+
+    preview = cv2.imread(str(small_store / "preview.png"))
+    assert preview is not None and preview.shape[1] > 3 * 64
+
+
+def test_image_camera_is_lossless_and_resized(small, tmp_path, capsys):
+    out = tmp_path / "side"
+    code, stdout, _ = run_cli(["--root", str(small), "--out", str(out), "--camera", IMAGE_KEY, "--stride", "2"], capsys)
+    assert code == 0 and "store complete" in stdout
+    store = PairStore(out)
+    assert len(store) == 3 + 3 + 4  # every 2nd frame of 6, 5 and 7
+    for pair in store:
+        meta = pair["meta"]
+        assert meta["frame_index"] % 2 == 0
+        rendered, _ = render_frame((64, 64), meta["episode_index"], meta["frame_index"])
+        np.testing.assert_array_equal(pair["target"], rendered[:, ::-1])  # PNG frames come back exactly
+    resized = tmp_path / "resized"
+    code, _, _ = run_cli(
+        ["--root", str(small), "--out", str(resized), "--camera", IMAGE_KEY, "--size", "40", "56", "--max-frames", "2"],
+        capsys,
+    )
+    assert code == 0
+    store = PairStore(resized)
+    assert len(store) == 6 and store[0]["input"].shape == (40, 56, 3)
+    assert sorted({m["frame_index"] for m in store.metas if m["episode_index"] == 2}) == [0, 6]
+
+
+def test_wrist_camera_can_be_chosen(small, tmp_path, capsys):
+    code, _, _ = run_cli(["--root", str(small), "--out", str(tmp_path / "w"), "--camera", WRIST_KEY], capsys)
+    assert code == 0 and PairStore(tmp_path / "w")[0]["meta"]["camera"] == WRIST_KEY
+
+
+def test_severity_scales_the_damage(small, tmp_path, capsys):
+    means = []
+    for lo in ("0.1", "0.9"):
+        out = tmp_path / f"s{lo}"
+        assert run_cli(["--root", str(small), "--out", str(out), "--severity", lo, lo], capsys)[0] == 0
+        means.append(np.mean([m["missing_fraction"] for m in PairStore(out).metas]))
+    assert means[0] < means[1]
+
+
+def test_workers_and_resume_after_kill_give_identical_bytes(longer, tmp_path, capsys):
+    args = ["--root", str(longer), "--size", "192", "192", "--seed", "3"]
+    one, two, killed = tmp_path / "one", tmp_path / "two", tmp_path / "killed"
+    assert run_cli([*args, "--out", str(one)], capsys)[0] == 0
+    assert run_cli([*args, "--out", str(two), "--workers", "2"], capsys)[0] == 0
+    reference = store_files(one)
+    assert store_files(two) == reference
+
+    # A user's run, killed with SIGKILL once the first shard is complete (so mid-way through the next one).
+    env = {**os.environ, "TQDM_DISABLE": "1"}
+    proc = subprocess.Popen([str(R2C), "build-pairs", *args, "--out", str(killed)], env=env, cwd=tmp_path)
+    deadline = time.monotonic() + 120
+    while not list(killed.glob("shards/*/pairs.json")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "manifest.json").exists(), "the run finished before it could be killed"
+    with pytest.raises(Exception, match="incomplete"):
+        PairStore(killed)
+    code, stdout, _ = run_cli([*args, "--out", str(killed)], capsys)
+    assert code == 0
+    assert " 0 already done" not in stdout  # finished shards were kept, not rebuilt
+    assert store_files(killed) == reference
+
+
+def test_job_array_slices_build_one_store(small, small_store, tmp_path, capsys):
+    out = tmp_path / "array"
+    base = ["--root", str(small), "--out", str(out), "--val-fraction", "0.34", "--seed", "7", "--num-shards", "2"]
+    code, stdout, _ = run_cli([*base, "--shard-index", "1"], capsys)
+    assert code == 0 and not (out / "manifest.json").exists() and "not built yet" in stdout
+    code, stdout, _ = run_cli([*base, "--shard-index", "0"], capsys)
+    assert code == 0 and "store complete" in stdout
+    assert store_files(out) == store_files(small_store)
+
+
+def test_other_arguments_are_refused_on_an_existing_store(small, small_store, capsys):
+    code, _, err = run_cli(["--root", str(small), "--out", str(small_store), "--seed", "8"], capsys)
+    assert code == 2 and "different arguments" in err and "seed" in err
+
+
+def _one_clear_line(err: str) -> str:
+    # The progress bar (tqdm, on stderr) is not part of the error; everything else is.
+    lines = [line for line in err.splitlines() if line.strip() and "frames/s" not in line and "%|" not in line]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert lines[0].startswith("r2c: error: ")
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    ("extra", "expected"),
+    [
+        (["--camera", "observation.images.nope"], "available: observation.images.front"),
+        (["--size", "0", "64"], "--size"),
+        (["--severity", "0.8", "0.2"], "--severity"),
+        (["--severity", "0", "1.5"], "--severity"),
+        (["--val-fraction", "1.0"], "--val-fraction"),
+        (["--workers", "0"], "--workers"),
+        (["--num-shards", "2", "--shard-index", "2"], "--shard-index"),
+    ],
+)
+def test_bad_arguments_fail_with_one_sentence(small, tmp_path, capsys, extra, expected):
+    code, _, err = run_cli(["--root", str(small), "--out", str(tmp_path / "bad"), *extra], capsys)
+    assert code == 2
+    assert expected in _one_clear_line(err)
+    assert not (tmp_path / "bad").exists()
+
+
+def test_missing_and_foreign_paths(tmp_path, capsys):
+    code, _, err = run_cli(["--root", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "does not exist" in _one_clear_line(err)
+    (tmp_path / "plain").mkdir()
+    code, _, err = run_cli(["--root", str(tmp_path / "plain"), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2 and "not a LeRobot dataset" in _one_clear_line(err)
+
+
+@pytest.fixture(scope="module")
+def corrupt(tmp_path_factory) -> tuple[Path, Path]:
+    root = make_dataset(tmp_path_factory.mktemp("lerobot") / "corrupt", FixtureSpec(video_file_per_episode=True))
+    return root, corrupt_video(root, episode=1)
+
+
+def test_corrupt_video_stops_naming_episode_and_file(corrupt, tmp_path, capsys):
+    root, bad_file = corrupt
+    code, _, err = run_cli(["--root", str(root), "--out", str(tmp_path / "o")], capsys)
+    line = _one_clear_line(err)
+    assert code == 2 and "episode 1" in line and str(bad_file) in line and "--on-error skip" in line
+    assert not (tmp_path / "o" / "manifest.json").exists()
+
+
+def test_corrupt_video_skipped_on_request(corrupt, tmp_path, capsys):
+    root, bad_file = corrupt
+    out = tmp_path / "o"
+    code, stdout, _ = run_cli(["--root", str(root), "--out", str(out), "--on-error", "skip", "--workers", "2"], capsys)
+    assert code == 0 and "1 skipped" in stdout
+    skipped = json.loads((out / "skipped.json").read_text())["skipped"]
+    assert [s["episode_index"] for s in skipped] == [1] and skipped[0]["file"] == str(bad_file)
+    store = PairStore(out)
+    assert sorted({m["episode_index"] for m in store.metas}) == [0, 2] and len(store) == 6 + 7
+    assert not (out / "shards" / "episode_000001").exists()
+
+
+@pytest.mark.skipif(not EXAMPLE.is_dir(), reason="the bundled example dataset is not recorded yet")
+def test_example_dataset_default_root(tmp_path):
+    env = {**os.environ, "TQDM_DISABLE": "1"}
+    out = tmp_path / "example"
+    result = subprocess.run(
+        [str(R2C), "build-pairs", "--out", str(out), "--max-frames", "2", "--workers", "2"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    store = PairStore(out)
+    assert len(store) >= 2
+    assert store[0]["meta"]["camera"] == "observation.images.agentview"
+    assert (out / "preview.png").is_file()
+
+
+def test_console_script_help():
+    result = subprocess.run([str(R2C), "build-pairs", "--help"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0
+    for flag in ("--repo-id", "--root", "--out", "--camera", "--stride", "--max-frames", "--size", "--severity"):
+        assert flag in result.stdout
+    for flag in ("--val-fraction", "--seed", "--workers", "--on-error", "--num-shards", "--shard-index"):
+        assert flag in result.stdout
+    assert sys.executable  # the suite runs inside the project venv

@@ -1,0 +1,120 @@
+"""The appendix degradation: forward-splat warp round trip, contour gaps, clusters, severity and determinism."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+from lerobot_fixtures import render_frame
+
+from r2c.data.degrade import (
+    AppendixConfig,
+    contour_gaps,
+    degrade_appendix,
+    draw_severity,
+    pair_rng,
+    splat_round_trip,
+)
+
+SIZE = (128, 128)
+ALWAYS_FULL = AppendixConfig(clean_fraction=0.0, light_fraction=0.0)
+
+
+def _zoom(factor: float, size: tuple[int, int]) -> np.ndarray:
+    h, w = size
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    return np.array([[factor, 0, cx * (1 - factor)], [0, factor, cy * (1 - factor)], [0, 0, 1.0]])
+
+
+def test_identity_warp_keeps_every_pixel():
+    assert splat_round_trip(np.eye(3), SIZE).all()
+
+
+def test_zoom_out_cracks_inside_the_frame():
+    # The virtual view sees the scene smaller: several G0 pixels share one virtual pixel, so the way back
+    # leaves thin cracks all over the frame, not a solid hole.
+    valid = splat_round_trip(_zoom(0.7, SIZE), SIZE)
+    centre = valid[32:96, 32:96]
+    assert 0.3 < 1 - centre.mean() < 0.7
+    # Cracks are thin, not holes: every missing pixel touches a valid one (8-neighbourhood).
+    near_valid = cv2.dilate(valid.astype(np.uint8), np.ones((3, 3), np.uint8))[32:96, 32:96] > 0
+    assert near_valid.all()
+
+
+def test_zoom_in_loses_the_border_not_the_centre():
+    valid = splat_round_trip(_zoom(1.3, SIZE), SIZE)
+    assert valid[40:88, 40:88].mean() > 0.97
+    assert valid[:8].mean() < 0.05 and valid[:, -8:].mean() < 0.05
+
+
+def test_inverse_warp_would_not_crack():
+    # The reason for the forward splat: an interpolating inverse warp of the same zoom covers every pixel.
+    ones = np.ones(SIZE, dtype=np.uint8)
+    h, w = SIZE
+    there = cv2.warpPerspective(ones, _zoom(0.7, SIZE), (w, h), flags=cv2.INTER_LINEAR)
+    back = cv2.warpPerspective(there, np.linalg.inv(_zoom(0.7, SIZE)), (w, h), flags=cv2.INTER_LINEAR)
+    assert back[32:96, 32:96].all()
+    assert not splat_round_trip(_zoom(0.7, SIZE), SIZE)[32:96, 32:96].all()
+
+
+@pytest.mark.parametrize("frame", range(6))
+def test_degraded_pixels_are_target_or_black(frame):
+    image, _ = render_frame(SIZE, 1, frame)
+    result = degrade_appendix(image, pair_rng(3, 1, frame), (0.3, 1.0))
+    assert result.mask.dtype == bool and result.mask.shape == SIZE
+    assert (result.image[result.mask] == 0).all()
+    np.testing.assert_array_equal(result.image[~result.mask], image[~result.mask])
+    assert result.params["missing_fraction"] == pytest.approx(result.mask.mean(), abs=1e-6)
+    json.dumps(result.params)  # every drawn parameter is recordable
+
+
+def test_same_seed_same_pair_other_frame_other_pair():
+    image, _ = render_frame(SIZE, 0, 0)
+    a = degrade_appendix(image, pair_rng(0, 2, 5), (0.5, 1.0), ALWAYS_FULL)
+    b = degrade_appendix(image, pair_rng(0, 2, 5), (0.5, 1.0), ALWAYS_FULL)
+    c = degrade_appendix(image, pair_rng(0, 2, 6), (0.5, 1.0), ALWAYS_FULL)
+    np.testing.assert_array_equal(a.mask, b.mask)
+    assert a.params == b.params
+    assert (a.mask != c.mask).any()
+
+
+def test_damage_grows_with_severity():
+    image, _ = render_frame(SIZE, 2, 1)
+
+    def mean_missing(s: float) -> float:
+        return float(
+            np.mean([degrade_appendix(image, pair_rng(0, 0, f), (s, s), ALWAYS_FULL).mask.mean() for f in range(16)])
+        )
+
+    low, mid, high = mean_missing(0.15), mean_missing(0.5), mean_missing(0.95)
+    assert low < mid < high
+    assert high > 2 * low
+    assert mean_missing(0.0) == 0.0
+
+
+def test_gaps_sit_on_contours():
+    image, _ = render_frame(SIZE, 0, 2)
+    valid = np.ones(SIZE, dtype=bool)
+    mask, gaps = contour_gaps(image, valid, np.random.default_rng(0), 1.0, AppendixConfig())
+    assert gaps and mask.any()
+    edges = cv2.Canny(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY), 50, 150) > 0
+    for row, col, *_ in gaps:
+        assert edges[row, col]
+    # Every gap pixel is close to an edge (within a gap's half length plus its offset).
+    distance = cv2.distanceTransform((~edges).astype(np.uint8), cv2.DIST_L2, 3)
+    assert distance[mask].max() <= 0.5 * AppendixConfig().gap_length[1] * SIZE[0] + 4
+
+
+def test_share_of_clean_and_light_pairs():
+    config = AppendixConfig(clean_fraction=0.2, light_fraction=0.1)
+    kinds = [draw_severity(np.random.default_rng(i), (0.5, 1.0), config) for i in range(400)]
+    clean = sum(k == "clean" for k, _ in kinds) / len(kinds)
+    light = [s for k, s in kinds if k == "light"]
+    assert 0.13 < clean < 0.27
+    assert light and max(light) <= 1.0 * config.light_scale
+    assert all(s == 0.0 for k, s in kinds if k == "clean")
+    image, _ = render_frame(SIZE, 0, 0)
+    untouched = degrade_appendix(image, np.random.default_rng(0), (0.5, 1.0), AppendixConfig(clean_fraction=1.0))
+    assert not untouched.mask.any() and (untouched.image == image).all()

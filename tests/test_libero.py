@@ -1,0 +1,219 @@
+"""LIBERO tools: camera geometry, scripted motion, `r2c libero record`, and the bundled example recording."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from r2c.errors import R2CError
+from r2c.libero import env as lenv
+from r2c.libero.motion import ScriptedPath, osc_action
+from r2c.libero.record import (
+    DEPTH_KEY,
+    K_KEY,
+    POSE_KEY,
+    PROVENANCE_FILE,
+    RGB_KEY,
+    STATE_KEY,
+    WRIST_KEY,
+    parse_index_list,
+    plan_episodes,
+)
+
+pytestmark = pytest.mark.sim
+
+R2C = [sys.executable, "-m", "r2c.cli"]
+
+
+def run_r2c(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    return subprocess.run([*R2C, *args], capture_output=True, text=True, cwd=cwd, env=env, timeout=600)
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Geometry (no simulator)
+# ---------------------------------------------------------------------------------------------------------------
+def test_intrinsics_follow_opencv_pixel_centres() -> None:
+    K = lenv.intrinsics_from_fovy(45.0, 64, 96)
+    assert K[0, 2] == pytest.approx(47.5) and K[1, 2] == pytest.approx(31.5)
+    assert K[0, 0] == pytest.approx(32 / math.tan(math.radians(22.5)))
+    assert K[0, 0] == K[1, 1]
+
+
+def test_pose_and_quaternion_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        axis, angle = rng.normal(size=3), rng.uniform(-3.1, 3.1)
+        R = lenv.axis_angle_matrix(axis, angle)
+        assert np.allclose(lenv.matrix_from_quat_wxyz(lenv.quat_wxyz_from_matrix(R)), R, atol=1e-9)
+        assert np.allclose(lenv.axis_angle_matrix(lenv.rotation_log(R), np.linalg.norm(lenv.rotation_log(R))), R)
+        T = lenv.pose_from_mujoco(rng.normal(size=3), R)
+        assert np.allclose(lenv.mujoco_rotation(T), R)
+
+
+def test_look_at_aims_the_optical_axis_without_roll() -> None:
+    eye, target = np.array([0.7, 0.2, 1.6]), np.array([-0.2, 0.0, 0.9])
+    T = lenv.look_at(eye, target)
+    z, x, y = T[:3, 2], T[:3, 0], T[:3, 1]
+    assert np.allclose(z, (target - eye) / np.linalg.norm(target - eye))
+    assert abs(x[2]) < 1e-12 and y[2] < 0  # x horizontal, image y points downwards in the world
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
+    with pytest.raises(R2CError):
+        lenv.look_at(np.zeros(3), np.array([0, 0, -1.0]))
+
+
+def test_depth_buffer_conversion_inverts_the_projection() -> None:
+    near, far = 0.01, 50.0
+    z = np.array([0.05, 0.5, 1.0, 3.0])
+    buffer = (1 - near / z) / (1 - near / far)
+    assert np.allclose(lenv.depth_buffer_to_metres(buffer, near, far), z, rtol=1e-5)
+
+
+def test_scripted_path_is_smooth_seeded_and_inside_its_box() -> None:
+    start, rot = np.array([-0.2, 0.0, 1.17]), np.eye(3)
+    a = ScriptedPath(start, rot, 0.9, 200, 20, np.random.default_rng(3))
+    b = ScriptedPath(start, rot, 0.9, 200, 20, np.random.default_rng(3))
+    pts = np.stack([a.target(s)[0] for s in range(201)])
+    assert np.array_equal(pts, np.stack([b.target(s)[0] for s in range(201)]))
+    assert np.allclose(pts[0], start)
+    assert pts[:, 2].min() >= 0.9 + 0.06 - 1e-9
+    assert np.abs(np.diff(pts, axis=0)).max() < 0.05  # at most 5 cm per 50 ms control step
+    action = osc_action(pts[10], rot, 1.0, pts[0], rot)
+    assert action.dtype == np.float32 and action.shape == (7,) and np.all(np.abs(action) <= 1)
+
+
+def test_index_lists_and_episode_plan() -> None:
+    assert parse_index_list(["3", "0-2", "2"], "x") == [3, 0, 1, 2]
+    with pytest.raises(R2CError):
+        parse_index_list(["a"], "x")
+    counts = {"libero_spatial": 10, "libero_goal": 10}
+    plan = plan_episodes(["libero_spatial", "libero_goal"], None, [0, 1], 4, 7, counts)
+    assert plan == plan_episodes(["libero_spatial", "libero_goal"], None, [0, 1], 4, 7, counts)
+    assert [p.suite for p in plan].count("libero_goal") == 2
+    assert len({(p.suite, p.task_index, p.init_state) for p in plan}) == 4
+    with pytest.raises(R2CError, match="more episodes"):
+        plan_episodes(["libero_spatial"], [0], [0, 1], 3, 0, counts)
+    with pytest.raises(R2CError, match="out of range"):
+        plan_episodes(["libero_spatial"], [12], [0], 1, 0, counts)
+
+
+def test_heldout_suite_is_refused() -> None:
+    with pytest.raises(R2CError, match="held out"):
+        lenv.check_suite("libero_90")
+    lenv.check_suite("libero_90", allow_heldout=True)
+    with pytest.raises(R2CError, match="unknown LIBERO suite"):
+        lenv.check_suite("libero_100")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--suites", "libero_90"], "held out"),
+        (["--suites", "libero_goal", "--tasks", "10"], "task index 10 is out of range"),
+        (["--init-states", "55"], "initial state 55 is out of range"),
+    ],
+)
+def test_record_bad_input_is_one_clear_sentence(tmp_path: Path, args: list[str], message: str) -> None:
+    result = run_r2c("libero", "record", "--out", str(tmp_path / "ds"), *args)
+    assert result.returncode == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert not (tmp_path / "ds").exists()
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# A real scene (one simulator for the module: creating one costs ~10 s)
+# ---------------------------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def scene():
+    task = lenv.resolve_task("libero_spatial", 0)
+    with lenv.LiberoScene(task, 64, 64) as s:
+        yield s
+
+
+def test_unknown_task_and_state_are_refused(scene: lenv.LiberoScene) -> None:
+    with pytest.raises(R2CError, match="out of range"):
+        lenv.resolve_task("libero_object", 10)
+    with pytest.raises(R2CError, match="initial state 50"):
+        scene.reset(50)
+
+
+def test_depth_intrinsics_and_pose_agree_with_the_scene(scene: lenv.LiberoScene) -> None:
+    scene.reset(0)
+    view = scene.render_rgbd()
+    assert view.rgb.shape == (64, 64, 3) and view.rgb.dtype == np.uint8
+    assert view.depth.shape == (64, 64) and view.depth.dtype == np.float32
+    world = lenv.backproject(view.depth, view.K, view.T_world_cam)
+    # The bottom-centre of the agentview image is bare table: its points lie on the table top.
+    table = world[52:, 24:40, 2]
+    assert np.median(table) == pytest.approx(scene.surface_height, abs=0.01)
+    # Moving the camera: points seen before must reappear at the depth the second render measures.
+    target = world[32, 32]
+    moved = lenv.look_at(view.T_world_cam[:3, 3] + np.array([0.1, 0.3, 0.1]), target)
+    scene.set_pose(lenv.AGENTVIEW, moved)
+    assert np.allclose(scene.pose(), moved, atol=1e-9)
+    other = scene.render_rgbd()
+    scene.restore_pose()
+    assert np.allclose(scene.pose(), view.T_world_cam)
+    cam = (world.reshape(-1, 3) - moved[:3, 3]) @ moved[:3, :3]
+    uv = np.rint(cam[:, :2] / cam[:, 2:] * view.K[0, 0] + view.K[:2, 2]).astype(int)
+    inside = np.all((uv >= 0) & (uv < 64), axis=1)
+    err = np.abs(other.depth[uv[inside, 1], uv[inside, 0]] - cam[inside, 2])
+    assert inside.mean() > 0.5 and np.mean(err < 0.02) > 0.8
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# The recorder, end to end
+# ---------------------------------------------------------------------------------------------------------------
+def test_record_writes_a_lerobot_dataset_that_reads_back(tmp_path: Path, scene: lenv.LiberoScene) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+
+    out = tmp_path / "rec"
+    result = run_r2c(
+        "libero", "record", "--out", str(out), "--suites", "libero_spatial", "--tasks", "0",
+        "--init-states", "0", "--episodes", "1", "--frames", "3", "--size", "64", "64", "--seed", "5", "--quiet",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rec"]  # no partial folder left behind
+    meta = LeRobotDatasetMetadata("local/rec", root=out)
+    assert meta.video_keys[:2] == [RGB_KEY, WRIST_KEY] and meta.depth_keys == [DEPTH_KEY]
+    assert meta.total_episodes == 1 and meta.total_frames == 3
+    ds = LeRobotDataset("local/rec", root=out, video_backend="pyav", depth_output_unit="m")
+    item = ds[0]
+    assert tuple(item[RGB_KEY].shape) == (3, 64, 64) and tuple(item[WRIST_KEY].shape) == (3, 64, 64)
+    assert tuple(item[DEPTH_KEY].shape) == (1, 64, 64) and tuple(item[STATE_KEY].shape) == (9,)
+    K = item[K_KEY].numpy().reshape(3, 3)
+    assert np.allclose(K, lenv.intrinsics_from_fovy(45.0, 64, 64), atol=1e-4)
+    T = item[POSE_KEY].numpy().reshape(4, 4).astype(np.float64)
+    assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-5) and np.allclose(T[3], [0, 0, 0, 1])
+    depth = item[DEPTH_KEY][0].numpy()
+    assert depth.min() > 0.3 and depth.max() < 10.0  # metres, not millimetres or buffer values
+    # The first frame is the settled initial state: a fresh render of it matches the stored depth to ~1 mm.
+    provenance = json.loads((out / PROVENANCE_FILE).read_text())
+    episode = provenance["episodes"][0]
+    assert (episode["suite"], episode["task_index"], episode["init_state"]) == ("libero_spatial", 0, 0)
+    scene.reset(0, seed=episode["motion_seed"])
+    fresh = scene.render_rgbd()
+    assert np.abs(depth - fresh.depth).max() < 0.003
+    assert np.allclose(T, fresh.T_world_cam, atol=1e-5)
+    rgb = item[RGB_KEY].permute(1, 2, 0).numpy() * 255
+    assert np.abs(rgb - fresh.rgb).mean() < 4  # lossy AV1, but the same picture
+
+
+def test_example_dataset_is_documented_and_free_of_the_heldout_suite(example_dataset: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    meta = LeRobotDatasetMetadata("local/libero-mini", root=example_dataset)
+    provenance = json.loads((example_dataset / PROVENANCE_FILE).read_text())
+    suites = {e["suite"] for e in provenance["episodes"]}
+    assert suites <= set(lenv.ALLOWED_SUITES) and len(suites) >= 2
+    assert meta.total_episodes == len(provenance["episodes"]) >= 2
+    assert {RGB_KEY, WRIST_KEY, DEPTH_KEY, K_KEY, POSE_KEY, STATE_KEY} <= set(meta.features)
+    size = sum(p.stat().st_size for p in example_dataset.rglob("*") if p.is_file())
+    assert size < 5 * 2**20
