@@ -18,6 +18,7 @@ _EXPORTS: dict[str, str] = {
     "NAFNet": "r2c.model.nafnet",
     "R2CModule": "r2c.train.module",
     "R2CLoss": "r2c.losses.r2c_loss",
+    "ShiftSet": "r2c.evaluation.shiftset",
 }
 
 __all__ = ["__version__", *_EXPORTS]

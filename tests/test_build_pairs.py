@@ -244,8 +244,24 @@ def test_example_dataset_default_root(tmp_path):
     assert result.returncode == 0, result.stderr
     store = PairStore(out)
     assert len(store) >= 2
-    assert store[0]["meta"]["camera"] == "observation.images.agentview"
+    assert store[0]["meta"]["camera"] == "observation.images.agentview"  # not the wrist camera
     assert (out / "preview.png").is_file()
+
+
+@pytest.mark.skipif(not EXAMPLE.is_dir(), reason="the bundled example dataset is not recorded yet")
+def test_example_dataset_geometric(tmp_path, capsys):
+    out = tmp_path / "geometric"
+    code, _, _ = run_cli(
+        ["--root", str(EXAMPLE), "--out", str(out), "--degradation", "geometric", "--max-frames", "2"], capsys
+    )
+    assert code == 0
+    store = PairStore(out)
+    metas = store.metas
+    assert {m["degradation"] for m in metas} == {"geometric"}
+    moved = [m for m in metas if m["kind"] != "clean"]
+    assert moved and all(m["missing_fraction"] > 0 for m in moved)
+    for pair in store:
+        np.testing.assert_array_equal(pair["input"][~pair["mask"]], pair["target"][~pair["mask"]])
 
 
 def test_console_script_help():
@@ -256,3 +272,33 @@ def test_console_script_help():
     for flag in ("--val-fraction", "--seed", "--workers", "--on-error", "--num-shards", "--shard-index"):
         assert flag in result.stdout
     assert sys.executable  # the suite runs inside the project venv
+
+
+@pytest.fixture(scope="module")
+def with_depth(tmp_path_factory) -> Path:
+    """3 episodes with a LeRobot depth video and per-frame intrinsics for the front camera."""
+    return make_dataset(tmp_path_factory.mktemp("lerobot") / "depth", FixtureSpec(depth=True))
+
+
+def test_mix_records_the_degradation_of_each_pair(with_depth, tmp_path, capsys):
+    out = tmp_path / "mix"
+    code, _, _ = run_cli(
+        ["--root", str(with_depth), "--out", str(out), "--degradation", "mix", "--size", "96", "96"], capsys
+    )
+    assert code == 0
+    store = PairStore(out)
+    kinds = {m["degradation"] for m in store.metas}
+    assert kinds == {"appendix", "geometric"}
+    for pair in store:
+        meta = pair["meta"]
+        assert (pair["input"][pair["mask"]] == 0).all()
+        np.testing.assert_array_equal(pair["input"][~pair["mask"]], pair["target"][~pair["mask"]])
+        if meta["degradation"] == "geometric" and meta["kind"] != "clean":
+            assert len(meta["T_cam_virtual"]) == 16 and 0 <= meta["shift_m"] <= 0.5
+    assert json.loads((out / "build.json").read_text())["degradation"] == "mix"
+
+
+def test_geometric_needs_depth_and_intrinsics(small, tmp_path, capsys):
+    code, _, err = run_cli(["--root", str(small), "--out", str(tmp_path / "g"), "--degradation", "geometric"], capsys)
+    line = _one_clear_line(err)
+    assert code == 2 and "needs a depth feature" in line and "--degradation appendix" in line

@@ -7,7 +7,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from lerobot_fixtures import render_frame
+from lerobot_fixtures import intrinsics, render_frame
 
 from r2c.data.degrade import (
     AppendixConfig,
@@ -17,6 +17,7 @@ from r2c.data.degrade import (
     pair_rng,
     splat_round_trip,
 )
+from r2c.data.degrade_geometric import GeometricConfig, degrade_geometric, look_at
 
 SIZE = (128, 128)
 ALWAYS_FULL = AppendixConfig(clean_fraction=0.0, light_fraction=0.0)
@@ -118,3 +119,56 @@ def test_share_of_clean_and_light_pairs():
     image, _ = render_frame(SIZE, 0, 0)
     untouched = degrade_appendix(image, np.random.default_rng(0), (0.5, 1.0), AppendixConfig(clean_fraction=1.0))
     assert not untouched.mask.any() and (untouched.image == image).all()
+
+
+# The geometric degradation (double reprojection through a virtual camera) -------------------------------------
+def _scene(size=SIZE, episode=1, frame=3):
+    image, depth = render_frame(size, episode, frame)
+    return image, depth, intrinsics(size)
+
+
+def test_look_at_straight_ahead_is_the_identity():
+    np.testing.assert_allclose(look_at(np.zeros(3), np.array([0.0, 0.0, 2.0])), np.eye(4), atol=1e-12)
+    pose = look_at(np.array([0.3, -0.1, 0.0]), np.array([0.0, 0.0, 1.5]))
+    np.testing.assert_allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-12)
+    forward = np.array([0.0, 0.0, 1.5]) - pose[:3, 3]
+    np.testing.assert_allclose(pose[:3, 2], forward / np.linalg.norm(forward), atol=1e-12)
+
+
+def test_geometric_pairs_are_target_or_black_and_grow_with_severity():
+    image, depth, k = _scene()
+
+    def run(s: float, frame: int):
+        result = degrade_geometric(image, depth, k, pair_rng(0, 0, frame), (s, s), shares=ALWAYS_FULL)
+        assert result is not None and result.params["degradation"] == "geometric"
+        assert (result.image[result.mask] == 0).all()
+        np.testing.assert_array_equal(result.image[~result.mask], image[~result.mask])
+        json.dumps(result.params)
+        return result
+
+    assert not run(0.0, 0).mask.any()  # an unmoved virtual camera gives the frame back whole
+    means = [np.mean([run(s, f).mask.mean() for f in range(8)]) for s in (0.1, 0.4, 1.0)]
+    assert means[0] < means[1] < means[2]
+    moved = run(0.6, 2)
+    assert moved.params["shift_m"] == pytest.approx(0.6 * GeometricConfig().max_shift_m, rel=1e-6)
+
+
+def test_geometric_holes_open_at_depth_edges():
+    # Away from the image border, what the virtual camera could not see gathers next to depth discontinuities
+    # (disocclusions): nearly twice as many holes lie in a band around them as the band's share of the image.
+    image, depth, k = _scene()
+    edges = cv2.dilate((np.abs(cv2.Laplacian(depth, cv2.CV_32F)) > 0.05).astype(np.uint8), np.ones((15, 15)))
+    inner = np.s_[16:-16, 16:-16]
+    near, total = 0, 0
+    for f in range(8):
+        result = degrade_geometric(image, depth, k, pair_rng(1, 0, f), (0.4, 0.4), shares=ALWAYS_FULL)
+        holes = result.mask[inner]
+        near += int((holes & (edges[inner] > 0)).sum())
+        total += int(holes.sum())
+    band = float((edges[inner] > 0).mean())
+    assert total > 0 and near / total > 1.8 * band
+
+
+def test_geometric_needs_depth():
+    image, depth, k = _scene()
+    assert degrade_geometric(image, np.zeros_like(depth), k, pair_rng(0, 0, 0), (0.5, 0.5)) is None

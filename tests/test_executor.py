@@ -169,3 +169,11 @@ def test_bench_bad_input_exits_with_one_line(capsys: pytest.CaptureFixture) -> N
     assert r2c_main(["bench", "etca", "--methods", "sync,warp"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and all(line.startswith("r2c: error:") for line in err)
+
+
+def test_etca_and_the_executor_import_without_torch() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, r2c.runtime.executor, r2c.runtime.etca; sys.exit('torch' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

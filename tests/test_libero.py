@@ -27,8 +27,6 @@ from r2c.libero.record import (
     plan_episodes,
 )
 
-pytestmark = pytest.mark.sim
-
 R2C = [sys.executable, "-m", "r2c.cli"]
 
 
@@ -112,6 +110,7 @@ def test_heldout_suite_is_refused() -> None:
         lenv.check_suite("libero_100")
 
 
+@pytest.mark.sim
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -132,11 +131,13 @@ def test_record_bad_input_is_one_clear_sentence(tmp_path: Path, args: list[str],
 # ---------------------------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def scene():
+    pytest.importorskip("libero", reason="needs the sim extra")
     task = lenv.resolve_task("libero_spatial", 0)
     with lenv.LiberoScene(task, 64, 64) as s:
         yield s
 
 
+@pytest.mark.sim
 def test_unknown_task_and_state_are_refused(scene: lenv.LiberoScene) -> None:
     with pytest.raises(R2CError, match="out of range"):
         lenv.resolve_task("libero_object", 10)
@@ -144,6 +145,7 @@ def test_unknown_task_and_state_are_refused(scene: lenv.LiberoScene) -> None:
         scene.reset(50)
 
 
+@pytest.mark.sim
 def test_depth_intrinsics_and_pose_agree_with_the_scene(scene: lenv.LiberoScene) -> None:
     scene.reset(0)
     view = scene.render_rgbd()
@@ -168,6 +170,7 @@ def test_depth_intrinsics_and_pose_agree_with_the_scene(scene: lenv.LiberoScene)
     assert inside.mean() > 0.5 and np.mean(err < 0.02) > 0.8
 
 
+@pytest.mark.sim
 # ---------------------------------------------------------------------------------------------------------------
 # The recorder, end to end
 # ---------------------------------------------------------------------------------------------------------------
@@ -217,3 +220,128 @@ def test_example_dataset_is_documented_and_free_of_the_heldout_suite(example_dat
     assert {RGB_KEY, WRIST_KEY, DEPTH_KEY, K_KEY, POSE_KEY, STATE_KEY} <= set(meta.features)
     size = sum(p.stat().st_size for p in example_dataset.rglob("*") if p.is_file())
     assert size < 5 * 2**20
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Shift sets
+# ---------------------------------------------------------------------------------------------------------------
+def test_camera_families_move_the_camera_as_documented() -> None:
+    from r2c.libero import shifts
+
+    T = lenv.look_at(np.array([0.66, 0.0, 1.61]), np.array([-0.22, 0.0, 0.9]))
+    target = shifts.table_target(T, 0.9)
+    assert target == pytest.approx([-0.22, 0.0, 0.9], abs=1e-9)
+    rng = np.random.default_rng(0)
+    for d in (0.1, 0.5, 0.9):
+        moved, direction = shifts.shifted_pose(T, target, d, rng, 0.9)
+        assert np.linalg.norm(direction) == pytest.approx(1.0)
+        assert np.linalg.norm(moved[:3, 3] - T[:3, 3]) == pytest.approx(d)
+        assert np.allclose(shifts.table_target(moved, 0.9), target, atol=1e-9)  # aimed back at the table centre
+        assert abs(moved[2, 0]) < 1e-12  # no roll
+    pivot = np.array(shifts.LIBERO_PLUS_PIVOT)
+    orbit = shifts.orbit_pose(T, 30.0, 0.0, pivot)
+    assert orbit[2, 3] == pytest.approx(T[2, 3]) and np.linalg.norm(orbit[:2, 3]) == pytest.approx(0.66)
+    assert np.arctan2(orbit[1, 3], orbit[0, 3]) == pytest.approx(np.radians(30))
+    assert shifts.orbit_pose(T, 0.0, 15.0, pivot)[2, 3] > T[2, 3]  # elevation raises the camera
+    far = shifts.distance_pose(T, 1.5, pivot)
+    assert np.allclose(far[:3, 3] - pivot, 1.5 * (T[:3, 3] - pivot)) and np.allclose(far[:3, :3], T[:3, :3])
+    turned = shifts.yawpitch_pose(T, 10.0, -4.0)
+    assert np.allclose(turned[:3, 3], T[:3, 3])
+    angle = np.degrees(np.linalg.norm(lenv.rotation_log(turned[:3, :3] @ T[:3, :3].T)))
+    assert 10.0 < angle < 14.0
+
+
+def test_depth_png_keeps_millimetres(tmp_path: Path) -> None:
+    from r2c.evaluation.shiftset import read_depth_png
+    from r2c.libero.shifts import encode_depth_png
+
+    depth = np.array([[0.5004, 1.23449, 0.0, np.nan], [70.0, -1.0, 3.0, 0.0021]], dtype=np.float32)
+    (tmp_path / "d.png").write_bytes(encode_depth_png(depth))
+    back = read_depth_png(tmp_path / "d.png")
+    valid = np.isfinite(depth) & (depth > 0) & (depth < 65.5)
+    assert np.abs(back[valid] - depth[valid]).max() <= 0.0005 + 1e-6
+    assert np.all(back[~valid] == 0)
+
+
+def test_shiftset_reader_needs_no_simulator_or_torch() -> None:
+    code = (
+        "import sys, r2c.evaluation.shiftset as s; "
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('libero', 'mujoco', 'robosuite', 'torch')]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stdout + result.stderr
+
+
+@pytest.fixture(scope="session")
+def shifts_mini(repo_root: Path) -> Path:
+    path = repo_root / "datasets" / "examples" / "shifts-mini"
+    if not (path / "manifest.json").is_file():
+        pytest.fail(f"the bundled shift set is missing at {path}")
+    return path
+
+
+def test_bundled_shift_set_reads_and_reprojects_onto_the_nominal_view(shifts_mini: Path, example_dataset: Path) -> None:
+    from r2c.evaluation.shiftset import ShiftSet
+    from r2c.runtime import reproject
+
+    shift_set = ShiftSet(shifts_mini)
+    assert len(shift_set) >= 10 and shift_set.size == (128, 128)
+    assert set(shift_set.families) == {"shift", "orbit", "distance", "yawpitch"}
+    wanted = {0.0, 0.1, 0.3, 0.5, 0.9}
+    assert wanted <= set(ShiftSet(shifts_mini, family="shift").displacements)
+    # Its scenes are not in the example recording (different initial states).
+    recorded = json.loads((example_dataset / PROVENANCE_FILE).read_text())["episodes"]
+    used = {(e["suite"], e["task_index"], e["init_state"]) for e in recorded}
+    assert not used & {(s["suite"], s["task_index"], s["init_state"]) for s in shift_set.scenes.values()}
+    for item in ShiftSet(shifts_mini, family="shift", displacements=[0.0, 0.1]):
+        assert item.nominal_rgb.shape == item.shifted_rgb.shape == (128, 128, 3)
+        assert item.depth.dtype == np.float32 and 0.3 < np.median(item.depth) < 5.0
+        assert np.allclose(item.K_src, item.K_dst)
+        R = item.T_dst_src[:3, :3]
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)
+        assert np.linalg.norm(item.T_dst_src[:3, 3]) == pytest.approx(item.displacement, abs=1e-6)
+        if item.displacement == 0.0:
+            assert np.allclose(item.T_dst_src, np.eye(4)) and np.array_equal(item.shifted_rgb, item.nominal_rgb)
+            continue
+        out = reproject(item.shifted_rgb, item.depth, item.K_src, item.K_dst, item.T_dst_src, (128, 128))
+        err = np.abs(out.depth - item.nominal_depth)[out.valid]
+        assert out.valid.mean() > 0.5 and np.median(err) < 0.005  # points land where the nominal depth says
+
+
+def test_shiftset_refuses_other_folders(tmp_path: Path) -> None:
+    from r2c.evaluation.shiftset import ShiftSet
+
+    with pytest.raises(R2CError, match="not a shift set"):
+        ShiftSet(tmp_path)
+    (tmp_path / "manifest.json").write_text('{"format": "other"}')
+    with pytest.raises(R2CError, match="version"):
+        ShiftSet(tmp_path)
+
+
+@pytest.mark.sim
+def test_shifts_command_writes_a_consistent_set(tmp_path: Path) -> None:
+    from r2c.evaluation.shiftset import ShiftSet
+
+    out = tmp_path / "set"
+    result = run_r2c(
+        "libero", "shifts", "--out", str(out), "--suites", "libero_goal", "--tasks", "2", "--init-states", "41",
+        "--displacements", "0", "0.2", "--positions", "1", "--families", "shift", "yawpitch", "--size", "48", "48",
+        "--arm-steps", "4", "--quiet",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["set"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [it["id"] for it in manifest["items"]] == ["shift_0.0m_p0", "shift_0.2m_p0", "yawpitch_p0"]
+    scene = manifest["scenes"][0]
+    T_nom = np.asarray(scene["T_world_cam"])
+    for meta in manifest["items"]:
+        T = np.asarray(meta["T_world_cam"])
+        assert np.allclose(np.asarray(meta["T_dst_src"]), np.linalg.inv(T_nom) @ T)
+    items = list(ShiftSet(out))
+    assert items[1].displacement == pytest.approx(0.2) and items[2].displacement == pytest.approx(0.0, abs=1e-9)
+    assert items[1].nominal_rgb.shape == (48, 48, 3) and not np.array_equal(items[1].shifted_rgb, items[1].nominal_rgb)
+    again = run_r2c("libero", "shifts", "--out", str(out), "--quiet")
+    assert again.returncode == 2 and "already exists" in again.stderr
+    heldout = run_r2c("libero", "shifts", "--out", str(tmp_path / "h"), "--suites", "libero_90")
+    assert heldout.returncode == 2 and "held out" in heldout.stderr and "Traceback" not in heldout.stderr

@@ -269,6 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mode-prob", type=float, default=0.5, help="chance an uncommitted plan picks the 2nd side")
     p.add_argument("--replan-steps", type=int, default=10, help="commands per chunk before the next observation")
     p.add_argument("--max-duration", type=float, default=60.0, help="episode time limit (s)")
+    p.add_argument("--lag-s", type=float, default=0.1, help="tracking lag time constant of the arm (s)")
     d = ETCAConfig()
     g = p.add_argument_group("ETCA settings (defaults: ETCAConfig)")
     g.add_argument("--lambda-time", type=float, default=d.lambda_time, help="time-prior weight per index")
@@ -290,6 +291,8 @@ def main(argv: Sequence[str]) -> int:
         raise R2CError(f"unknown method(s) {', '.join(bad) or '(none)'}; choose from: {', '.join(METHODS)}.")
     if args.latency_ms <= 0 or args.jitter < 0 or args.episodes < 1 or not 0 <= args.mode_prob <= 1:
         raise R2CError("--latency-ms must be > 0, --jitter >= 0, --episodes >= 1 and --mode-prob in [0, 1].")
+    if args.lag_s <= 0:
+        raise R2CError(f"--lag-s must be > 0, got {args.lag_s}.")
     if args.replan_steps < 1 or args.max_duration <= 0 or not 0 <= args.tail_prob <= 1 or args.tail_scale < 1:
         raise R2CError("--replan-steps >= 1, --max-duration > 0, --tail-prob in [0, 1], --tail-scale >= 1 needed.")
     cfg = BenchConfig(
@@ -302,6 +305,7 @@ def main(argv: Sequence[str]) -> int:
         max_duration_s=args.max_duration,
         replan_steps=args.replan_steps,
         mode_prob=args.mode_prob,
+        arm=ArmConfig(kp=1.0 / args.lag_s),
         etca=ETCAConfig(
             lambda_time=args.lambda_time,
             lambda_dir=args.lambda_dir,

@@ -32,8 +32,20 @@ import numpy as np
 
 from r2c.atomic import atomic_write_bytes, atomic_write_json
 from r2c.data import pair_store
-from r2c.data.degrade import AppendixConfig, config_record, degrade_appendix, pair_rng
-from r2c.data.lerobot_source import EpisodeReadError, EpisodeSource, open_source, read_frames, sample_frame_indices
+from r2c.data.degrade import AppendixConfig, Degradation, config_record, degrade_appendix, pair_rng
+from r2c.data.degrade_geometric import GeometricConfig, degrade_geometric
+from r2c.data.degrade_geometric import config_record as geometric_record
+from r2c.data.lerobot_source import (
+    DECODE_BATCH,
+    EpisodeReadError,
+    EpisodeSource,
+    open_source,
+    read_depth,
+    read_frames,
+    read_intrinsics,
+    sample_frame_indices,
+    scale_intrinsics,
+)
 from r2c.data.pair_store import Pair, ShardWriter, read_png, read_shard_index, shard_complete, shard_dir
 from r2c.data.preview import pick_evenly, preview_grid
 from r2c.errors import R2CError
@@ -68,6 +80,8 @@ class BuildConfig:
     shard_index: int = 0
     degradation: str = "appendix"
     appendix: AppendixConfig = field(default_factory=AppendixConfig)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    mix_geometric_share: float = 0.5  # with degradation="mix": probability that a pair is geometric
     preview_pairs: int = 6
     progress: bool = True
 
@@ -109,6 +123,9 @@ class ShardTask:
     degradation: str
     appendix: AppendixConfig
     provenance: dict[str, Any]
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
+    mix_geometric_share: float = 0.5
+    native_size: tuple[int, int] | None = None  # the camera's stored (H, W): what the intrinsics refer to
 
 
 @dataclass
@@ -179,6 +196,47 @@ def _report_progress(frames: int) -> None:
         _progress_queue.put(frames)
 
 
+def _frames_with_geometry(
+    task: ShardTask,
+) -> Iterator[tuple[int, np.ndarray, np.ndarray | None, np.ndarray | None]]:
+    """Yield (frame_index, rgb, depth or None, K or None) in frame order; depth and K (scaled to the output
+    size) only when the task's degradation can use them. Read in the decoder's batches to bound memory."""
+    source = task.source
+    if task.degradation == "appendix":
+        for frame_index, rgb in read_frames(source, task.frame_indices, task.size):
+            yield frame_index, rgb, None, None
+        return
+    for start in range(0, len(task.frame_indices), DECODE_BATCH):
+        batch = task.frame_indices[start : start + DECODE_BATCH]
+        frames = list(read_frames(source, batch, task.size))
+        out_size = frames[0][1].shape[:2]
+        depths = read_depth(source, batch, out_size)
+        ks = read_intrinsics(source, batch)
+        native = task.native_size or out_size
+        for (frame_index, rgb), depth, k in zip(frames, depths, ks, strict=True):
+            yield frame_index, rgb, depth, scale_intrinsics(k, native, out_size)
+
+
+def degrade_pair(
+    task: ShardTask, frame_index: int, target: np.ndarray, depth: np.ndarray | None, k: np.ndarray | None
+) -> Degradation:
+    """The degradation of one pair, chosen and drawn from the pair's own RNG streams."""
+    episode = task.source.episode_index
+    rng = pair_rng(task.seed, episode, frame_index)
+    use_geometric = task.degradation == "geometric"
+    if task.degradation == "mix":
+        choice = pair_rng(task.seed, episode, frame_index, _STREAM_CHOICE)
+        use_geometric = bool(choice.random() < task.mix_geometric_share)
+    if use_geometric and depth is not None and k is not None:
+        result = degrade_geometric(target, depth, k, rng, task.severity, task.geometric, task.appendix)
+        if result is not None:
+            return result
+        result = degrade_appendix(target, pair_rng(task.seed, episode, frame_index), task.severity, task.appendix)
+        result.params["fallback"] = "too little valid depth for the geometric degradation"
+        return result
+    return degrade_appendix(target, rng, task.severity, task.appendix)
+
+
 def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Build one episode's shard and return its manifest entry (name, count, episode_index, split).
 
@@ -195,9 +253,8 @@ def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) 
     source = task.source
     pending = 0
     try:
-        for frame_index, target in read_frames(source, task.frame_indices, task.size):
-            rng = pair_rng(task.seed, source.episode_index, frame_index)
-            result = degrade_appendix(target, rng, task.severity, task.appendix)
+        for frame_index, target, depth, k in _frames_with_geometry(task):
+            result = degrade_pair(task, frame_index, target, depth, k)
             meta = {
                 "split": task.split,
                 "episode_index": source.episode_index,
@@ -238,6 +295,12 @@ def _identity(config: BuildConfig, provenance: dict[str, Any]) -> dict[str, Any]
         "seed": config.seed,
         "degradation": config.degradation,
         "appendix": config_record(config.appendix),
+        # Only geometric builds depend on these (appendix stores keep their identity).
+        **(
+            {"geometric": geometric_record(config.geometric), "mix_geometric_share": config.mix_geometric_share}
+            if config.degradation != "appendix"
+            else {}
+        ),
     }
 
 
@@ -399,6 +462,19 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         _pool_context(start=True)
     source = open_source(config.repo_id, config.root)
     camera = source.resolve_camera(config.camera)
+    geometric = config.degradation != "appendix"
+    if geometric:
+        depth_key, k_key = source.depth_for(camera.key), source.intrinsics_for(camera.key)
+        if depth_key is None or k_key is None:
+            name = camera.key.rsplit(".", 1)[-1]
+            lacking = {(True, False): "depth", (False, True): "intrinsics"}.get(
+                (depth_key is None, k_key is None), "depth and intrinsics"
+            )
+            raise R2CError(
+                f"--degradation {config.degradation} needs a depth feature and per-frame intrinsics "
+                f"(observation.camera.{name}.intrinsics) for camera {camera.key}, and this dataset has no "
+                f"{lacking} for it; use --degradation appendix."
+            )
     size = (int(config.size[0]), int(config.size[1])) if config.size else None
     provenance = source.provenance(camera.key)
     identity = _identity(config, provenance)
@@ -425,7 +501,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
                 out=str(out),
                 shard=name,
                 split=splits[episode],
-                source=source.episode_source(episode, camera),
+                source=source.episode_source(episode, camera, with_depth=geometric),
                 frame_indices=tuple(frames),
                 size=size,
                 severity=tuple(config.severity),
@@ -433,6 +509,9 @@ def build_pairs(config: BuildConfig) -> BuildReport:
                 degradation=config.degradation,
                 appendix=config.appendix,
                 provenance=pair_provenance,
+                geometric=config.geometric,
+                mix_geometric_share=config.mix_geometric_share,
+                native_size=(int(camera.shape[0]), int(camera.shape[1])),
             )
         )
     source.ensure_local([t.source for t in tasks])

@@ -10,7 +10,8 @@ from pathlib import Path
 from r2c.data.build_pairs import DEGRADATIONS, BuildConfig, build_pairs
 from r2c.errors import R2CError
 
-DEFAULT_ROOT = "datasets/examples/libero-mini"
+# The bundled example dataset, found next to the package (an editable install from the repository).
+DEFAULT_ROOT = str(Path(__file__).resolve().parents[2] / "datasets" / "examples" / "libero-mini")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -27,8 +28,8 @@ def _parser() -> argparse.ArgumentParser:
     src.add_argument("--repo-id", help="LeRobot dataset id (hub id, or the id of a local dataset with --root)")
     src.add_argument(
         "--root",
-        help=f"local LeRobot dataset folder (with --repo-id: where the hub dataset is stored); default {DEFAULT_ROOT}"
-        " when --repo-id is not given",
+        help="local LeRobot dataset folder (with --repo-id: where the hub dataset is stored); default: the bundled "
+        "example datasets/examples/libero-mini when --repo-id is not given",
     )
     src.add_argument(
         "--camera", help="camera key; default the first video camera that is not a wrist camera (wrist/hand/gripper)"

@@ -12,7 +12,6 @@ input stays pixel-aligned with the target) and missing ones are black.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -86,18 +85,20 @@ def degrade_geometric(
     k: np.ndarray,
     rng: np.random.Generator,
     severity: tuple[float, float],
-    config: GeometricConfig = GeometricConfig(),
-    shares: AppendixConfig = AppendixConfig(),
+    config: GeometricConfig | None = None,
+    shares: AppendixConfig | None = None,
 ) -> Degradation | None:
     """The double-reprojection degradation of one frame.
 
     image: uint8 (H, W, 3) RGB G0; depth: float32 (H, W) z-depth in metres aligned with it (<= 0 invalid);
     k: 3x3 intrinsics of that image. severity: (lo, hi) in [0, 1], drawn per frame, with the clean and light
-    shares of ``shares``. Returns the degraded image, mask and parameters, or None when the frame has too little
-    valid depth (the caller then uses the appendix degradation).
+    shares of ``shares`` (default :class:`AppendixConfig`'s). Returns the degraded image, mask and parameters,
+    or None when the frame has too little valid depth (the caller then uses the appendix degradation).
     """
     from r2c.runtime import reproject
 
+    config = config or GeometricConfig()
+    shares = shares or AppendixConfig()
     h, w = image.shape[:2]
     if depth.shape != (h, w):
         raise ValueError(f"depth {depth.shape} is not aligned with the image {image.shape}")
@@ -128,6 +129,3 @@ def degrade_geometric(
 def config_record(config: GeometricConfig) -> dict[str, Any]:
     """The configuration as a JSON-serialisable dict."""
     return asdict(config)
-
-
-__all__ = ["GeometricConfig", "degrade_geometric", "look_at", "math", "scene_centre"]

@@ -387,7 +387,9 @@ def read_depth(source: EpisodeSource, frame_indices: Sequence[int], size: tuple[
     """Depth of the requested frames as float32 (N, H, W) metres (0 where invalid), resized (nearest) to ``size``.
 
     Video depth is LeRobot's quantised HEVC: decoded with ``decode_video_frames(is_depth=True)`` and dequantised
-    with ``dequantize_depth(..., output_unit="m")`` using the feature's own encoder parameters.
+    with ``dequantize_depth(..., output_unit="m")`` using the feature's own encoder parameters (the recorded
+    ``depth_unit`` only says what went in; the codes are metres-based). Image depth is scaled by its recorded
+    ``depth_unit`` (mm -> m).
     """
     depth = source.depth
     if depth is None:
@@ -399,6 +401,9 @@ def read_depth(source: EpisodeSource, frame_indices: Sequence[int], size: tuple[
             from lerobot.datasets.depth_utils import dequantize_depth
 
             config = DepthEncoderConfig.from_video_info(depth.video_info)
+            # Quantisation clips to [depth_min, depth_max]: a stored 0 (no depth) comes back as depth_min and
+            # anything beyond the range as depth_max; neither is a real surface, so both become invalid (0).
+            clip_lo, clip_hi = config.depth_min * 1.001 + 1e-6, config.depth_max * 0.999
             out = []
             for start in range(0, len(frame_indices), DECODE_BATCH):
                 batch = list(frame_indices[start : start + DECODE_BATCH])
@@ -412,7 +417,9 @@ def read_depth(source: EpisodeSource, frame_indices: Sequence[int], size: tuple[
                     use_log=config.use_log,
                     output_unit="m",
                 )
-                out.extend(np.asarray(metres, dtype=np.float32)[:, 0])
+                metres = np.asarray(metres, dtype=np.float32)[:, 0]
+                metres[(metres <= clip_lo) | (metres >= clip_hi)] = 0.0
+                out.extend(metres)
         else:
             indices, cells = _read_parquet_column(depth.file, depth.key, source.episode_index)
             by_index = dict(zip(indices, cells, strict=True))

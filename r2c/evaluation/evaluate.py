@@ -36,7 +36,7 @@ class Row:
     scene: str
     family: str
     displacement: float
-    position: int
+    item: str
     method: str
     psnr: float
     ssim: float
@@ -63,22 +63,24 @@ def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per
     for view in tqdm(shiftset, total=len(shiftset), desc="eval", unit="view"):
         g0 = view.nominal_rgb
         h, w = g0.shape[:2]
-        render = reproject(view.rgb, view.depth, view.K_src, view.K_dst, view.T_dst_src, (h, w))
+        render = reproject(view.shifted_rgb, view.depth, view.K_src, view.K_dst, view.T_dst_src, (h, w))
         missing = ~render.valid
-        raw = view.rgb if view.rgb.shape == g0.shape else cv2.resize(view.rgb, (w, h), interpolation=cv2.INTER_AREA)
+        raw = view.shifted_rgb
+        if raw.shape != g0.shape:
+            raw = cv2.resize(raw, (w, h), interpolation=cv2.INTER_AREA)
         outputs = {"raw": raw, "rerender": render.image, "telea": telea(render.image, missing)}
         if restorer is not None:
             outputs["r2c"] = restorer.restore(render.image)
         for method, image in outputs.items():
             s = score(image, g0, missing)
             rows.append(
-                Row(view.scene, view.family, round(float(view.displacement), 4), int(view.position), method,
+                Row(view.scene, view.family, round(float(view.displacement), 4), view.item, method,
                     s.psnr, s.ssim, s.psnr_region, s.ssim_region, float(missing.mean()))
             )
         key = (view.family, round(float(view.displacement), 4))
         if grids_done[key] < grids_per_group:
             grids_done[key] += 1
-            name = f"{view.family}_{key[1]:.2f}m_{view.scene}_{view.position}.png".replace("/", "-")
+            name = f"{view.family}_{key[1]:.2f}m_{view.scene}_{view.item}.png".replace("/", "-")
             atomic_write_bytes(out / "grids" / name, encode_png(_grid([g0, *outputs.values()])))
     return rows
 
@@ -151,7 +153,7 @@ def _plot(summary: list[dict[str, object]], path: Path) -> None:
                 if pts:
                     xs, ys = zip(*pts, strict=True)
                     ax.plot(xs, [min(y, 60.0) if metric == "psnr" else y for y in ys], marker="o", label=method)
-            ax.set_xlabel("camera displacement (m)" if family == "translation" else f"{family} magnitude")
+            ax.set_xlabel("camera displacement (m)")
             ax.set_ylabel(label)
             ax.set_title(f"{family}: {label} against G0")
             ax.grid(alpha=0.3)

@@ -92,9 +92,7 @@ class ShiftSet:
         displacements: keep only items whose displacement (m) is within 1 mm of one of these (None: all).
     """
 
-    def __init__(
-        self, path: str | Path, family: str | None = None, displacements: list[float] | None = None
-    ) -> None:
+    def __init__(self, path: str | Path, family: str | None = None, displacements: list[float] | None = None) -> None:
         self.root = Path(path)
         manifest_path = self.root / MANIFEST
         if not manifest_path.is_file():

@@ -213,22 +213,44 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = MIN_OPSET,
 
     Raises R2CError for a missing/bad checkpoint, a failing checker, or errors above the tolerances.
     """
-    import onnx
-    import torch
-
-    import r2c
-
     checkpoint, out = Path(checkpoint), Path(out)
+    _check_args(out, opset)
+    net, raw = _load(checkpoint)
+    info = {
+        "checkpoint": {"file": checkpoint.name, "sha256": hashlib.sha256(checkpoint.read_bytes()).hexdigest()},
+        **_provenance(raw, checkpoint),
+    }
+    return export_network(net, out, opset=opset, fp16=fp16, provenance=info)
+
+
+def _check_args(out: Path, opset: int) -> None:
     if opset < MIN_OPSET:
         raise R2CError(f"--opset must be at least {MIN_OPSET} (LayerNormalization), got {opset}.")
     if out.suffix != ".onnx":
         raise R2CError(f"--out must name a .onnx file, got {out}.")
     if out.is_dir():
         raise R2CError(f"--out {out} is a folder; give a file name ending in .onnx.")
-    torch.manual_seed(0)
-    net, raw = _load(checkpoint)
-    config = net.config
 
+
+def export_network(
+    net: Any,
+    out: str | Path,
+    opset: int = MIN_OPSET,
+    fp16: bool = False,
+    provenance: dict[str, Any] | None = None,
+) -> ExportReport:
+    """Export an ``r2c.model.NAFNet`` to ``out``, verified and with metadata; ``provenance`` is merged into it."""
+    import onnx
+    import torch
+
+    import r2c
+    from r2c.model import preset_name
+
+    out = Path(out)
+    _check_args(out, opset)
+    torch.manual_seed(0)
+    net = net.float().eval()
+    config = net.config
     graph32 = _export_bytes(net, opset)
     errors = _compare(graph32, net)
     worst = max(errors.values())
@@ -253,8 +275,6 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = MIN_OPSET,
         onnx.checker.check_model(model, full_check=True)
     except onnx.checker.ValidationError as err:
         raise R2CError(f"onnx.checker rejects the exported graph: {str(err).splitlines()[0][:300]}") from err
-    from r2c.model import preset_name
-
     metadata = {
         "format": "r2c-onnx",
         "format_version": 1,
@@ -278,14 +298,10 @@ def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = MIN_OPSET,
             "fp32_tolerance": FP32_TOLERANCE,
             **({"fp16_max_abs_error": fp16_errors, "fp16_tolerance": FP16_TOLERANCE} if fp16 else {}),
         },
-        "checkpoint": {
-            "file": checkpoint.name,
-            "sha256": hashlib.sha256(checkpoint.read_bytes()).hexdigest(),
-        },
         "exported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "torch_version": torch.__version__,
         "onnx_version": onnx.__version__,
-        **_provenance(raw, checkpoint),
+        **(provenance or {}),
     }
     del model.metadata_props[:]
     entries = {
@@ -310,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("checkpoint", type=Path, help="Lightning checkpoint written by r2c train (e.g. last.ckpt)")
     parser.add_argument("--out", type=Path, required=True, help="output .onnx file (written atomically)")
-    parser.add_argument("--opset", type=int, default=MIN_OPSET, help=f"ONNX opset (>= {MIN_OPSET}; default %(default)s)")
+    parser.add_argument("--opset", type=int, default=MIN_OPSET,
+                        help=f"ONNX opset, >= {MIN_OPSET} (default %(default)s)")
     parser.add_argument("--fp16", action="store_true", help="half-precision graph (LayerNorm in fp32), for GPUs")
     return parser
 

@@ -209,24 +209,23 @@ def _scene_cameras(
         else:
             jobs = [(None, k) for k in range(config.positions)]
         for d, k in jobs:
-            for attempt in range(1, MAX_ATTEMPTS + 1):
+            attempts, view = 0, None
+            while view is None:
+                attempts += 1
+                if attempts > MAX_ATTEMPTS:
+                    raise R2CError(
+                        f"found no unblocked camera for family {family} (displacement {d}) in {MAX_ATTEMPTS} tries "
+                        f"in {scene.task.suite} task {scene.task.index}; try other scenes or smaller moves."
+                    )
+                if family == "shift" and d == 0:
+                    T, params, view = T_nom.copy(), {"direction": [0.0, 0.0, 0.0]}, nominal
+                    break
                 if family == "shift":
-                    assert d is not None
-                    if d == 0:
-                        T, params = T_nom.copy(), {"direction": [0.0, 0.0, 0.0]}
-                    else:
-                        T, direction = shifted_pose(T_nom, target, d, rng, scene.surface_height)
-                        params = {"direction": [round(float(x), 6) for x in direction]}
+                    T, direction = shifted_pose(T_nom, target, float(d or 0.0), rng, scene.surface_height)
+                    params = {"direction": [round(float(x), 6) for x in direction]}
                 else:
                     T, params = sample_plus(family, T_nom, pivot, rng)
-                view = nominal if (family == "shift" and d == 0) else accept(T)
-                if view is not None:
-                    break
-            else:
-                raise R2CError(
-                    f"found no unblocked camera for family {family} (displacement {d}) in {MAX_ATTEMPTS} tries in "
-                    f"{scene.task.suite} task {scene.task.index}; try other scenes or smaller moves."
-                )
+                view = accept(T)
             moved = float(np.linalg.norm(T[:3, 3] - T_nom[:3, 3]))
             name = f"{family}_{d:.1f}m_p{k}" if family == "shift" else f"{family}_p{k}"
             meta = {
@@ -236,7 +235,7 @@ def _scene_cameras(
                 "nominal_displacement": d,
                 "position": k,
                 "params": params,
-                "attempts": attempt,
+                "attempts": attempts,
                 "K": view.K.tolist(),
                 "T_world_cam": T.tolist(),
                 "T_dst_src": (T_nom_inv @ T).tolist(),

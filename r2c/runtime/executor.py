@@ -215,6 +215,8 @@ class ExecutionLog:
     switches: list[int]
     arrivals: list[Arrival]
     done: bool
+    overruns: int = 0
+    """Wall clock only: steps that ran more than one period late (the missed ticks were skipped)."""
 
     @property
     def steps(self) -> int:
@@ -283,6 +285,7 @@ class AsyncExecutor:
         idle: list[bool] = []
         measured: list[np.ndarray] = []
         finished = False
+        overruns = 0
         t0 = self.clock.now()
         n_max = max(1, math.ceil(max_duration_s * cfg.fps))
         try:
@@ -318,6 +321,11 @@ class AsyncExecutor:
                     finished = True
                     break
                 target = t0 + (tick + 1) * dt
+                late = self.clock.now() - target
+                if late > dt:  # a wall-clock step overran by more than a period: drop the missed ticks
+                    overruns += 1
+                    t0 += late
+                    target += late
                 self.clock.sleep_until(target)
         finally:
             worker.close()
@@ -334,6 +342,7 @@ class AsyncExecutor:
             switches=self._switches,
             arrivals=self._arrivals,
             done=finished,
+            overruns=overruns,
         )
 
     # ------------------------------------------------------------------------------------- the queue

@@ -1,0 +1,154 @@
+"""`r2c bench train`: training images/s per preset at 256x256 crops, and Lightning's step time against a plain loop.
+
+Both loops train the same network with the same objective (Charbonnier + colour loss; no VGG), AdamW, gradient-norm
+clipping at 0.01 and a per-step cosine schedule, on the same in-memory uint8 batches (no PNG decoding, so the
+figure is the training compute, not the loader). The Lightning side is ``R2CModule`` under a ``Trainer`` with logging,
+checkpointing and validation off; the plain side is a hand-written PyTorch loop. A step's time is the interval
+between the starts of consecutive steps, so it includes everything either loop does between two batches.
+The two are run alternately ``--repeats`` times; the figure is the median over all timed steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import statistics
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from r2c.atomic import atomic_write_json
+from r2c.errors import R2CError
+from r2c.losses import R2CLoss
+from r2c.model import PRESETS, build_nafnet
+
+DEFAULT_PRESETS = ("r2c-tiny", "r2c-lite", "r2c-small")
+
+
+class RandomCrops(Dataset):
+    """``count`` fixed random uint8 crops (3, size, size) with targets, as the datamodule yields them."""
+
+    def __init__(self, count: int, size: int, seed: int = 0) -> None:
+        gen = torch.Generator().manual_seed(seed)
+        self.inputs = torch.randint(0, 256, (count, 3, size, size), dtype=torch.uint8, generator=gen)
+        self.targets = torch.randint(0, 256, (count, 3, size, size), dtype=torch.uint8, generator=gen)
+
+    def __len__(self) -> int:
+        return len(self.inputs)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        return {"input": self.inputs[i], "target": self.targets[i], "mask": torch.zeros(1, 1, 1, dtype=torch.bool),
+                "index": i}
+
+
+def _loader(size: int, batch: int, steps: int) -> DataLoader:
+    return DataLoader(RandomCrops(batch * min(steps, 8), size), batch_size=batch, shuffle=True, drop_last=True,
+                      num_workers=0)
+
+
+def plain_step_times(preset: str, size: int, batch: int, steps: int) -> list[float]:
+    """Seconds per step of a hand-written loop (same maths as R2CModule.training_step + Lightning's clipping)."""
+    torch.manual_seed(0)
+    net = build_nafnet(preset).train()
+    criterion = R2CLoss(lambda_per=0.0, lambda_col=0.5, lambda_pix=1.0, rho=0.5)
+    opt = torch.optim.AdamW(net.parameters(), lr=1e-3, betas=(0.9, 0.9), weight_decay=0.0)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=steps, eta_min=1e-7)
+    stamps, done = [], 0
+    while done < steps:
+        for b in _loader(size, batch, steps):
+            stamps.append(time.perf_counter())
+            x, y = b["input"].float() / 255.0, b["target"].float() / 255.0
+            loss = criterion(net(x), y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 0.01)
+            opt.step()
+            sched.step()
+            done += 1
+            if done == steps:
+                break
+    stamps.append(time.perf_counter())
+    return [b - a for a, b in itertools.pairwise(stamps)]
+
+
+def lightning_step_times(preset: str, size: int, batch: int, steps: int) -> list[float]:
+    """Seconds per step of R2CModule under a Trainer (CPU, fp32, no logger/checkpoints/validation)."""
+    import lightning as L
+
+    from r2c.train.module import R2CModule
+
+    class Stamps(L.Callback):
+        def __init__(self) -> None:
+            self.stamps: list[float] = []
+
+        def on_train_batch_start(self, *args: Any) -> None:
+            self.stamps.append(time.perf_counter())
+
+        def on_train_end(self, *args: Any) -> None:
+            self.stamps.append(time.perf_counter())
+
+    torch.manual_seed(0)
+    stamps = Stamps()
+    module = R2CModule(net=preset, lambda_per=0.0)
+    trainer = L.Trainer(
+        accelerator="cpu", devices=1, max_steps=steps, logger=False, enable_checkpointing=False,
+        enable_progress_bar=False, enable_model_summary=False, limit_val_batches=0, num_sanity_val_steps=0,
+        gradient_clip_val=0.01, gradient_clip_algorithm="norm", callbacks=[stamps],
+    )
+    trainer.fit(module, train_dataloaders=_loader(size, batch, steps))
+    s = stamps.stamps
+    return [b - a for a, b in itertools.pairwise(s)]
+
+
+def measure(presets: Sequence[str], size: int, batch: int, steps: int, warmup: int, repeats: int
+            ) -> dict[str, dict[str, Any]]:
+    results: dict[str, dict[str, Any]] = {}
+    for name in presets:
+        plain: list[float] = []
+        light: list[float] = []
+        for _ in range(repeats):
+            plain += plain_step_times(name, size, batch, steps + warmup)[warmup:]
+            light += lightning_step_times(name, size, batch, steps + warmup)[warmup:]
+        p, q = statistics.median(plain), statistics.median(light)
+        results[name] = {
+            "plain_ms": p * 1e3, "lightning_ms": q * 1e3, "overhead_pct": (q - p) / p * 100.0,
+            "images_per_s": batch / q, "plain_images_per_s": batch / p, "timed_steps": len(plain),
+        }
+    return results
+
+
+def main(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(prog="r2c bench train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=list(DEFAULT_PRESETS),
+                        help=f"presets to train (default: {' '.join(DEFAULT_PRESETS)})")
+    parser.add_argument("--crop", type=int, default=256, help="square crop side in pixels (default 256)")
+    parser.add_argument("--batch", type=int, default=4, help="batch size (default 4)")
+    parser.add_argument("--steps", type=int, default=8, help="timed steps per run (default 8)")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed steps at the start of each run (default 2)")
+    parser.add_argument("--repeats", type=int, default=2, help="alternating plain/Lightning runs (default 2)")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args(list(argv))
+    unknown = [p for p in args.presets if p not in PRESETS]
+    if unknown:
+        raise R2CError(f"unknown preset(s) {', '.join(unknown)}; choose from: {', '.join(PRESETS)}.")
+    if args.crop < 16 or args.batch < 1 or args.steps < 1 or args.warmup < 0 or args.repeats < 1:
+        raise R2CError("--crop must be >= 16, --batch, --steps and --repeats >= 1 and --warmup >= 0.")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    results = measure(args.presets, args.crop, args.batch, args.steps, args.warmup, args.repeats)
+    print(f"training on the CPU: torch {torch.__version__}, {torch.get_num_threads()} threads, fp32, "
+          f"batch {args.batch}, {args.crop}x{args.crop} crops, median of {args.steps}x{args.repeats} steps")
+    print(f"{'preset':<10} {'images/s':>9} {'Lightning ms':>13} {'plain ms':>9} {'overhead':>9}")
+    for name, r in results.items():
+        print(f"{name:<10} {r['images_per_s']:>9.2f} {r['lightning_ms']:>13.1f} {r['plain_ms']:>9.1f} "
+              f"{r['overhead_pct']:>+8.1f}%")
+    if args.json:
+        atomic_write_json(args.json, {"threads": torch.get_num_threads(), "torch": torch.__version__,
+                                      "crop": args.crop, "batch": args.batch, "steps": args.steps,
+                                      "repeats": args.repeats, "presets": results})
+    return 0

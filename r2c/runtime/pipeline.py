@@ -1,0 +1,160 @@
+"""The robot step: shifted RGB-D + calibration in, restored training-view image out (numpy, OpenCV, ORT only).
+
+    rgb, depth (shifted external camera) --reproject--> training-view re-render (holes black)
+                                          --Restorer--> restored training view, fed to the policy
+
+Each stage is timed (wall clock, milliseconds) so a robot can log what the view restoration adds per step.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r2c.errors import R2CError
+from r2c.runtime.reproject import Reprojection, reproject
+from r2c.runtime.restorer import Restorer
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Where the shifted camera is relative to the training camera.
+
+    K_src: 3x3 intrinsics of the shifted (current) camera. K_dst: 3x3 intrinsics of the training camera.
+    T_dst_src: 4x4 rigid transform from shifted-camera to training-camera coordinates (metres).
+    dst_size: (height, width) of the training view in pixels (what the policy was trained on).
+    """
+
+    K_src: np.ndarray
+    K_dst: np.ndarray
+    T_dst_src: np.ndarray
+    dst_size: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        for name, shape in (("K_src", (3, 3)), ("K_dst", (3, 3)), ("T_dst_src", (4, 4))):
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != shape:
+                raise R2CError(f"calibration {name} must be {shape[0]}x{shape[1]}, got shape {value.shape}.")
+            object.__setattr__(self, name, value)
+        try:
+            h, w = (int(v) for v in self.dst_size)
+        except (TypeError, ValueError) as err:
+            raise R2CError(f"calibration dst_size must be (height, width), got {self.dst_size!r}.") from err
+        object.__setattr__(self, "dst_size", (h, w))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Calibration:
+        """From ``{"K_src": 3x3, "K_dst": 3x3, "T_dst_src": 4x4, "dst_size": [H, W]}`` (nested lists)."""
+        missing = [k for k in ("K_src", "K_dst", "T_dst_src", "dst_size") if k not in data]
+        if missing:
+            raise R2CError(f"calibration is missing {', '.join(missing)}.")
+        return cls(data["K_src"], data["K_dst"], data["T_dst_src"], tuple(data["dst_size"]))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Calibration:
+        """Read a calibration JSON file (the format of :meth:`to_dict`)."""
+        try:
+            return cls.from_dict(json.loads(Path(path).read_text()))
+        except (OSError, ValueError) as err:
+            raise R2CError(f"cannot read calibration {path}: {err}") from err
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "K_src": self.K_src.tolist(),
+            "K_dst": self.K_dst.tolist(),
+            "T_dst_src": self.T_dst_src.tolist(),
+            "dst_size": list(self.dst_size),
+        }
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One restored view.
+
+    image: uint8 (H', W', 3) restored training-view RGB (what the policy sees).
+    latency_ms: wall-clock milliseconds of ``reproject``, ``restore`` and ``total`` (the whole step).
+    reprojection: the intermediate re-render (image with black holes, valid mask, depth, filled mask) when
+        asked for with ``return_intermediate=True``, else None.
+    """
+
+    image: np.ndarray
+    latency_ms: dict[str, float] = field(default_factory=dict)
+    reprojection: Reprojection | None = None
+
+    @property
+    def rerender(self) -> np.ndarray | None:
+        """The re-rendered image before restoration (uint8, holes black), if kept."""
+        return None if self.reprojection is None else self.reprojection.image
+
+    @property
+    def valid(self) -> np.ndarray | None:
+        """Bool (H', W') mask of re-rendered pixels (False = hole the restorer filled), if kept."""
+        return None if self.reprojection is None else self.reprojection.valid
+
+
+class RestorePipeline:
+    """Reprojection followed by R2C restoration, with per-stage latency.
+
+    Args:
+        restorer: a :class:`Restorer` or the path of an exported .onnx model.
+        calibration: the camera geometry (see :class:`Calibration`); replace it with :meth:`set_calibration`.
+        max_gap, depth_tolerance: crack closing of :func:`r2c.runtime.reproject`.
+        threads: ONNX Runtime intra-op threads when ``restorer`` is a path (None = ORT default).
+    """
+
+    def __init__(
+        self,
+        restorer: Restorer | str | os.PathLike[str],
+        calibration: Calibration,
+        *,
+        max_gap: int = 2,
+        depth_tolerance: float = 0.03,
+        threads: int | None = None,
+    ) -> None:
+        self.restorer = restorer if isinstance(restorer, Restorer) else Restorer(restorer, threads=threads)
+        if not isinstance(calibration, Calibration):
+            raise R2CError(f"calibration must be a Calibration, got {type(calibration).__name__}.")
+        self.calibration = calibration
+        self.max_gap = max_gap
+        self.depth_tolerance = depth_tolerance
+
+    def set_calibration(self, calibration: Calibration) -> None:
+        """Use a new camera geometry from the next step on (e.g. after re-estimating the camera pose)."""
+        if not isinstance(calibration, Calibration):
+            raise R2CError(f"calibration must be a Calibration, got {type(calibration).__name__}.")
+        self.calibration = calibration
+
+    def rerender(self, rgb: np.ndarray, depth: np.ndarray) -> Reprojection:
+        """Only the geometric stage: the shifted RGB-D re-rendered in the training camera."""
+        cal = self.calibration
+        return reproject(
+            rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size,
+            max_gap=self.max_gap, depth_tolerance=self.depth_tolerance,
+        )
+
+    def step(self, rgb: np.ndarray, depth: np.ndarray, *, return_intermediate: bool = False) -> StepResult:
+        """Restore one observation of the shifted camera.
+
+        Args:
+            rgb: uint8 (H, W, 3) RGB of the shifted camera.
+            depth: float (H, W) z-depth in metres aligned with ``rgb`` (<= 0, NaN, inf = no measurement).
+            return_intermediate: also return the re-render (image, valid mask, depth).
+
+        Returns:
+            :class:`StepResult` with the uint8 (H', W', 3) restored view and the stage latencies in ms.
+        """
+        t0 = time.perf_counter()
+        rendered = self.rerender(rgb, depth)
+        t1 = time.perf_counter()
+        restored = self.restorer.restore(rendered.image)
+        t2 = time.perf_counter()
+        latency = {"reproject": (t1 - t0) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
+        return StepResult(image=restored, latency_ms=latency, reprojection=rendered if return_intermediate else None)
+
+    __call__ = step
