@@ -230,18 +230,11 @@ def test_corrupt_video_skipped_on_request(corrupt, tmp_path, capsys):
 
 
 @pytest.mark.skipif(not EXAMPLE.is_dir(), reason="the bundled example dataset is not recorded yet")
-def test_example_dataset_default_root(tmp_path):
-    env = {**os.environ, "TQDM_DISABLE": "1"}
+def test_example_dataset_default_root(tmp_path, capsys):
+    # No --root: the bundled example dataset is the default.
     out = tmp_path / "example"
-    result = subprocess.run(
-        [str(R2C), "build-pairs", "--out", str(out), "--max-frames", "2", "--workers", "2"],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stderr
+    code, _, _ = run_cli(["--out", str(out), "--max-frames", "2", "--workers", "2"], capsys)
+    assert code == 0
     store = PairStore(out)
     assert len(store) >= 2
     assert store[0]["meta"]["camera"] == "observation.images.agentview"  # not the wrist camera
@@ -296,6 +289,11 @@ def test_mix_records_the_degradation_of_each_pair(with_depth, tmp_path, capsys):
         if meta["degradation"] == "geometric" and meta["kind"] != "clean":
             assert len(meta["T_cam_virtual"]) == 16 and 0 <= meta["shift_m"] <= 0.5
     assert json.loads((out / "build.json").read_text())["degradation"] == "mix"
+    # The geometric path is as deterministic as the appendix one.
+    again = tmp_path / "mix2"
+    args = ["--root", str(with_depth), "--out", str(again), "--degradation", "mix", "--size", "96", "96"]
+    assert run_cli([*args, "--workers", "2"], capsys)[0] == 0
+    assert store_files(again) == store_files(out)
 
 
 def test_geometric_needs_depth_and_intrinsics(small, tmp_path, capsys):

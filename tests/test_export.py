@@ -60,7 +60,7 @@ def exported(checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     return out
 
 
-def test_export_writes_a_checked_model_with_metadata(exported: Path, checkpoint: Path, capsys) -> None:
+def test_export_writes_a_checked_model_with_metadata(exported: Path) -> None:
     import onnx
 
     model = onnx.load(str(exported))
@@ -105,6 +105,7 @@ def test_restorer_matches_pytorch(exported: Path, checkpoint: Path) -> None:
     np.testing.assert_array_equal(mixed[1], restorer.restore(batch[1, :10]))
 
 
+@pytest.mark.slow
 def test_fp16_export_is_validated(checkpoint: Path, tmp_path: Path) -> None:
     report = export_onnx(checkpoint, tmp_path / "half.onnx", fp16=True)
     assert report.precision == "fp16"

@@ -251,6 +251,22 @@ def test_camera_families_move_the_camera_as_documented() -> None:
     assert 10.0 < angle < 14.0
 
 
+def test_blocked_or_outside_views_are_rejected() -> None:
+    from r2c.libero.shifts import view_is_usable
+
+    depth = np.full((40, 40), 1.2, dtype=np.float32)
+    assert view_is_usable(depth, 1.1)
+    near = depth.copy()
+    near[:10] = 0.05  # the camera is inside a wall
+    assert not view_is_usable(near, 1.1)
+    blocked = depth.copy()
+    blocked[10:30, 10:30] = 0.3  # something large right in front of the camera
+    assert not view_is_usable(blocked, 1.1)
+    void = depth.copy()
+    void[:5] = 500.0  # the far plane: looking out of the room
+    assert not view_is_usable(void, 1.1)
+
+
 def test_depth_png_keeps_millimetres(tmp_path: Path) -> None:
     from r2c.evaluation.shiftset import read_depth_png
     from r2c.libero.shifts import encode_depth_png

@@ -283,6 +283,23 @@ def test_dst_size_is_height_width() -> None:
     assert out.valid[:20, :30].all() and not out.valid[20:].any() and not out.valid[:, 30:].any()
 
 
+# ----------------------------------------------------------------------------------------------- reference
+
+
+@pytest.mark.parametrize("pose_name", ["shift", "closer"])
+def test_matches_the_straightforward_numpy_reference(pose_name: str) -> None:
+    """The optimised implementation equals the plain numpy one of the benchmark (same algorithm, float64)."""
+    from r2c.benchmarks.reproject import POSES, reproject_numpy, synthetic_scene
+
+    rgb, depth, k = synthetic_scene(96, 128, seed=3)
+    args = (rgb, depth, k, k, POSES[pose_name], (90, 120))
+    fast, ref = reproject(*args), reproject_numpy(*args)
+    same = np.all(fast.image == ref.image, axis=-1) & (fast.valid == ref.valid)
+    assert same.mean() > 0.999  # float32 vs float64 rounding may move a point across a pixel border
+    both = fast.valid & ref.valid
+    np.testing.assert_allclose(fast.depth[both & same], ref.depth[both & same], rtol=1e-5)
+
+
 # ----------------------------------------------------------------------------------------------- errors
 
 

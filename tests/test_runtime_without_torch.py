@@ -102,3 +102,22 @@ def test_runtime_runs_without_torch(tmp_path: Path) -> None:
     expected = (ref.clamp(0, 1) * 255).permute(1, 2, 0).numpy()
     assert got["image"].dtype == np.uint8 and got["image"].shape == (48, 64, 3)
     assert np.abs(got["image"].astype(float) - expected).max() <= 0.51 + 0.26
+
+
+def test_calibration_round_trip_and_errors(tmp_path: Path) -> None:
+    import pytest
+
+    from r2c.errors import R2CError
+    from r2c.runtime import Calibration
+
+    cal = Calibration(np.eye(3), np.eye(3), np.eye(4), (48, 64))
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(cal.to_dict()))
+    again = Calibration.load(path)
+    assert again.dst_size == (48, 64) and np.array_equal(again.T_dst_src, np.eye(4))
+    with pytest.raises(R2CError, match="T_dst_src must be 4x4"):
+        Calibration(np.eye(3), np.eye(3), np.eye(3), (48, 64))
+    with pytest.raises(R2CError, match="missing K_dst"):
+        Calibration.from_dict({"K_src": np.eye(3).tolist(), "T_dst_src": np.eye(4).tolist(), "dst_size": [4, 4]})
+    with pytest.raises(R2CError, match="cannot read calibration"):
+        Calibration.load(tmp_path / "none.json")

@@ -203,3 +203,17 @@ def test_wandb_is_offline_unless_logged_in(tmp_path: Path, monkeypatch: pytest.M
     assert not make_loggers("wandb", tmp_path, "run", "r2c")[0]._offline
     assert [type(lg).__name__ for lg in make_loggers("csv", tmp_path, "run", "r2c")] == ["CSVLogger"]
     assert make_loggers("none", tmp_path, "run", "r2c") is False
+
+
+@pytest.mark.parametrize("recipe", ["smoke.yaml", "lite.yaml", "r2c.yaml"])
+def test_bundled_recipes_parse(recipe: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from r2c.train.cli import R2CLightningCLI
+
+    monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
+    cli = R2CLightningCLI(["--config", str(REPO / "recipes" / recipe), "--log=csv",
+                           f"--trainer.default_root_dir={tmp_path}"])
+    assert cli.datamodule.root == "datasets/examples-pairs"
+    assert cli.trainer.max_steps > 0 and cli.model.preset is not None
+    if cli.model.hparams.lambda_per > 0:  # the paper's objective says where the VGG weights go
+        with pytest.raises(R2CError, match=r"vgg16-397923af\.pth"):
+            cli.model.check_ready()

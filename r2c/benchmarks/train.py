@@ -5,7 +5,9 @@ clipping at 0.01 and a per-step cosine schedule, on the same in-memory uint8 bat
 figure is the training compute, not the loader). The Lightning side is ``R2CModule`` under a ``Trainer`` with logging,
 checkpointing and validation off; the plain side is a hand-written PyTorch loop. A step's time is the interval
 between the starts of consecutive steps, so it includes everything either loop does between two batches.
-The two are run alternately ``--repeats`` times; the figure is the median over all timed steps.
+The two are run alternately ``--repeats`` times; the figure is the median over all timed steps. Both wall time and
+this process's CPU time are recorded: on a machine shared with other jobs, wall time swings with their load while
+CPU time (use ``--threads 1`` so no thread spins waiting for a busy core) still compares the two loops fairly.
 """
 
 from __future__ import annotations
@@ -49,8 +51,17 @@ def _loader(size: int, batch: int, steps: int) -> DataLoader:
                       num_workers=0)
 
 
-def plain_step_times(preset: str, size: int, batch: int, steps: int) -> list[float]:
-    """Seconds per step of a hand-written loop (same maths as R2CModule.training_step + Lightning's clipping)."""
+def _now() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _intervals(stamps: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """(wall s, CPU s) between consecutive stamps."""
+    return [(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(stamps)]
+
+
+def plain_step_times(preset: str, size: int, batch: int, steps: int) -> list[tuple[float, float]]:
+    """(wall, CPU) seconds per step of a hand-written loop (R2CModule.training_step's maths, same clipping)."""
     torch.manual_seed(0)
     net = build_nafnet(preset).train()
     criterion = R2CLoss(lambda_per=0.0, lambda_col=0.5, lambda_pix=1.0, rho=0.5)
@@ -59,7 +70,7 @@ def plain_step_times(preset: str, size: int, batch: int, steps: int) -> list[flo
     stamps, done = [], 0
     while done < steps:
         for b in _loader(size, batch, steps):
-            stamps.append(time.perf_counter())
+            stamps.append(_now())
             x, y = b["input"].float() / 255.0, b["target"].float() / 255.0
             loss = criterion(net(x), y)
             opt.zero_grad(set_to_none=True)
@@ -70,25 +81,25 @@ def plain_step_times(preset: str, size: int, batch: int, steps: int) -> list[flo
             done += 1
             if done == steps:
                 break
-    stamps.append(time.perf_counter())
-    return [b - a for a, b in itertools.pairwise(stamps)]
+    stamps.append(_now())
+    return _intervals(stamps)
 
 
-def lightning_step_times(preset: str, size: int, batch: int, steps: int) -> list[float]:
-    """Seconds per step of R2CModule under a Trainer (CPU, fp32, no logger/checkpoints/validation)."""
+def lightning_step_times(preset: str, size: int, batch: int, steps: int) -> list[tuple[float, float]]:
+    """(wall, CPU) seconds per step of R2CModule under a Trainer (CPU, fp32, no logger/checkpoints/validation)."""
     import lightning as L
 
     from r2c.train.module import R2CModule
 
     class Stamps(L.Callback):
         def __init__(self) -> None:
-            self.stamps: list[float] = []
+            self.stamps: list[tuple[float, float]] = []
 
         def on_train_batch_start(self, *args: Any) -> None:
-            self.stamps.append(time.perf_counter())
+            self.stamps.append(_now())
 
         def on_train_end(self, *args: Any) -> None:
-            self.stamps.append(time.perf_counter())
+            self.stamps.append(_now())
 
     torch.manual_seed(0)
     stamps = Stamps()
@@ -99,22 +110,23 @@ def lightning_step_times(preset: str, size: int, batch: int, steps: int) -> list
         gradient_clip_val=0.01, gradient_clip_algorithm="norm", callbacks=[stamps],
     )
     trainer.fit(module, train_dataloaders=_loader(size, batch, steps))
-    s = stamps.stamps
-    return [b - a for a, b in itertools.pairwise(s)]
+    return _intervals(stamps.stamps)
 
 
 def measure(presets: Sequence[str], size: int, batch: int, steps: int, warmup: int, repeats: int
             ) -> dict[str, dict[str, Any]]:
     results: dict[str, dict[str, Any]] = {}
     for name in presets:
-        plain: list[float] = []
-        light: list[float] = []
+        plain: list[tuple[float, float]] = []
+        light: list[tuple[float, float]] = []
         for _ in range(repeats):
             plain += plain_step_times(name, size, batch, steps + warmup)[warmup:]
             light += lightning_step_times(name, size, batch, steps + warmup)[warmup:]
-        p, q = statistics.median(plain), statistics.median(light)
+        p, q = (statistics.median(t[0] for t in plain), statistics.median(t[0] for t in light))
+        pc, qc = (statistics.median(t[1] for t in plain), statistics.median(t[1] for t in light))
         results[name] = {
             "plain_ms": p * 1e3, "lightning_ms": q * 1e3, "overhead_pct": (q - p) / p * 100.0,
+            "plain_cpu_ms": pc * 1e3, "lightning_cpu_ms": qc * 1e3, "cpu_overhead_pct": (qc - pc) / pc * 100.0,
             "images_per_s": batch / q, "plain_images_per_s": batch / p, "timed_steps": len(plain),
         }
     return results
@@ -143,10 +155,13 @@ def main(argv: Sequence[str]) -> int:
     results = measure(args.presets, args.crop, args.batch, args.steps, args.warmup, args.repeats)
     print(f"training on the CPU: torch {torch.__version__}, {torch.get_num_threads()} threads, fp32, "
           f"batch {args.batch}, {args.crop}x{args.crop} crops, median of {args.steps}x{args.repeats} steps")
-    print(f"{'preset':<10} {'images/s':>9} {'Lightning ms':>13} {'plain ms':>9} {'overhead':>9}")
+    print(f"{'':<10} {'':>9} {'wall ms/step':^32} {'CPU ms/step':^32}")
+    print(f"{'preset':<10} {'images/s':>9} {'Lightning':>10} {'plain':>10} {'overhead':>10} "
+          f"{'Lightning':>10} {'plain':>10} {'overhead':>10}")
     for name, r in results.items():
-        print(f"{name:<10} {r['images_per_s']:>9.2f} {r['lightning_ms']:>13.1f} {r['plain_ms']:>9.1f} "
-              f"{r['overhead_pct']:>+8.1f}%")
+        print(f"{name:<10} {r['images_per_s']:>9.2f} {r['lightning_ms']:>10.1f} {r['plain_ms']:>10.1f} "
+              f"{r['overhead_pct']:>+9.1f}% {r['lightning_cpu_ms']:>10.1f} {r['plain_cpu_ms']:>10.1f} "
+              f"{r['cpu_overhead_pct']:>+9.1f}%")
     if args.json:
         atomic_write_json(args.json, {"threads": torch.get_num_threads(), "torch": torch.__version__,
                                       "crop": args.crop, "batch": args.batch, "steps": args.steps,

@@ -140,6 +140,7 @@ class BuildReport:
     seconds: float = 0.0  # the whole run, dataset opening included
     startup_seconds: float = 0.0  # starting worker processes
     work_seconds: float = 0.0  # building shards once the workers run
+    cpu_seconds: float = 0.0  # CPU time of the shard builds, summed over workers (insensitive to other load)
     complete: bool = False
     num_pairs: int = 0
     missing_episodes: int = 0
@@ -245,6 +246,7 @@ def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) 
     read (the partial shard is removed then too).
     """
     report = progress or _report_progress
+    cpu_started = time.process_time()
     out = Path(task.out)
     folder = shard_dir(out, task.shard)
     if folder.exists():
@@ -275,7 +277,13 @@ def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) 
         raise
     rows = writer.close()
     report(pending)
-    return {"name": task.shard, "count": len(rows), "episode_index": source.episode_index, "split": task.split}
+    return {
+        "name": task.shard,
+        "count": len(rows),
+        "episode_index": source.episode_index,
+        "split": task.split,
+        "cpu_s": time.process_time() - cpu_started,
+    }
 
 
 # Main side ---------------------------------------------------------------------------------------------------
@@ -522,6 +530,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
             assert entry is not None
             report.built.append(task.shard)
             report.frames += entry["count"]
+            report.cpu_seconds += entry["cpu_s"]
             marker.unlink(missing_ok=True)
             return
         assert isinstance(err, EpisodeReadError)

@@ -314,7 +314,10 @@ def open_source(repo_id: str | None, root: str | os.PathLike[str] | None) -> LeR
             try:
                 meta = LeRobotDatasetMetadata(repo_id, root=root_path, revision="main")
             except Exception as err2:
-                raise R2CError(f"cannot open dataset {repo_id} offline ({type(err2).__name__}).") from err2
+                raise R2CError(
+                    f"dataset {repo_id} is not in the local LeRobot cache and the hub is offline (HF_HUB_OFFLINE); "
+                    "download it while online or pass --root PATH."
+                ) from err2
         else:
             where = f" at {root_path}" if root_path is not None else ""
             raise R2CError(

@@ -137,11 +137,14 @@ def sample_plus(
 def view_is_usable(depth: np.ndarray, target_distance: float) -> bool:
     """Reject renders from inside or right behind scene geometry (walls, cabinets, the robot).
 
-    A usable view has almost no surface closer than 15 cm and its central region is not blocked by something
-    much nearer than the point the camera aims at.
+    A usable view has almost no surface closer than 15 cm, its central region is not blocked by something much
+    nearer than the point the camera aims at, and it does not see the empty void outside the scene's room (depth
+    beyond 50 m, where a camera outside a one-sided wall looks through it).
     """
     h, w = depth.shape
     valid = depth > 0
+    if np.mean(~valid | (depth > 50.0)) > 0.01:
+        return False
     if np.mean(valid & (depth < 0.15)) > 0.02:
         return False
     centre = depth[2 * h // 5 : 3 * h // 5 + 1, 2 * w // 5 : 3 * w // 5 + 1]

@@ -7,16 +7,18 @@ splatted to their nearest destination pixel; where several land on one pixel the
 Two passes, numpy and OpenCV only (no torch, no compiled code of our own):
 
 1. Point splat with an exact z-buffer. Each point carries one int64 key, ``float32 depth bits << 32 | source
-   index``; positive float32 values order like their bit patterns, so one ``np.minimum.at`` per destination pixel
-   keeps the nearest point and, on exact ties, the lowest source index (deterministic; no reliance on the order
-   of duplicate writes).
-2. Crack closing. Where the destination view magnifies the source, neighbouring source pixels land more than
-   one pixel apart and a one-pixel splat leaves cracks, through which farther surfaces also show. A pixel is
-   rewritten from a pair of pixels on opposite sides of it (left/right, then up/down; gaps up to ``max_gap``
-   wide) only when the pair lies on one surface (their depths agree within ``depth_tolerance``) and that surface
-   is nearer than what the pixel holds (holes hold +inf). A silhouette therefore never grows: just outside a
-   foreground edge the opposite pair is foreground on one side and background on the other, which disagree.
-   Disocclusions and out-of-view regions stay holes (``valid`` False): the restorer's job.
+   pixel`` (the source pixel as ``row << 16 | column``); positive float32 values order like their bit patterns,
+   so one ``np.minimum.at`` per destination pixel keeps the nearest point and, on exact ties, the lowest source
+   pixel (deterministic; no reliance on the order of duplicate writes).
+2. Crack closing, the point footprint. Where the destination view magnifies the source, neighbouring source
+   pixels land more than one pixel apart and a one-pixel splat leaves cracks, through which farther surfaces
+   also show. A pixel is rewritten from a pair of pixels on opposite sides of it (left/right, then up/down;
+   gaps up to ``max_gap`` wide) only when the pair came from source pixels closer together than they are in
+   the destination (the view magnifies there), their depths agree within ``depth_tolerance`` (one surface),
+   and that surface is nearer than what the pixel holds (holes hold +inf). A silhouette therefore never grows
+   (just outside a foreground edge the pair is foreground on one side and background on the other), a gap that
+   the source saw too stays open, and an identity pose returns its input exactly. Disocclusions and
+   out-of-view regions stay holes (``valid`` False): the restorer's job.
 
 Geometry that depends only on the calibration (rays per source pixel, premultiplied by ``K_dst R``) is cached,
 so a robot with a fixed calibration pays for it once.
