@@ -20,6 +20,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", type=Path, default=None, help="R2C ONNX model (omit for the classical baselines)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default outputs/eval/<set name>)")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime intra-op threads")
+    parser.add_argument("--family", default=None, help="only this family (shift, orbit, distance, yawpitch)")
+    parser.add_argument("--displacements", type=float, nargs="+", default=None, help="only these displacements (m)")
     parser.add_argument("--grids", type=int, default=1, help="example grids per displacement")
     return parser
 
@@ -30,7 +32,7 @@ def main(argv: Sequence[str]) -> int:
     from r2c.evaluation.shiftset import ShiftSet
     from r2c.runtime.restorer import Restorer
 
-    shiftset = ShiftSet(args.shiftset)
+    shiftset = ShiftSet(args.shiftset, family=args.family, displacements=args.displacements)
     if len(shiftset) == 0:
         raise R2CError(f"the camera-shift set {args.shiftset} holds no views.")
     if args.model is not None and not args.model.is_file():

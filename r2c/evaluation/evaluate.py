@@ -45,6 +45,12 @@ class Row:
     missing_fraction: float
 
 
+def displacement_bin(displacement: float) -> float:
+    """Views are grouped by camera-centre displacement to the nearest 0.1 m: the shift family's protocol steps,
+    and comparable bins for the LIBERO-Plus families, whose displacement follows from their angles and scales."""
+    return round(round(float(displacement) * 10) / 10, 1)
+
+
 def telea(image: np.ndarray, missing: np.ndarray) -> np.ndarray:
     """OpenCV Telea inpainting of the ``missing`` (bool HxW) pixels of a uint8 RGB image."""
     return cv2.inpaint(image, missing.astype(np.uint8), TELEA_RADIUS, cv2.INPAINT_TELEA)
@@ -74,10 +80,10 @@ def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per
         for method, image in outputs.items():
             s = score(image, g0, missing)
             rows.append(
-                Row(view.scene, view.family, round(float(view.displacement), 4), view.item, method,
+                Row(view.scene, view.family, displacement_bin(view.displacement), view.item, method,
                     s.psnr, s.ssim, s.psnr_region, s.ssim_region, float(missing.mean()))
             )
-        key = (view.family, round(float(view.displacement), 4))
+        key = (view.family, displacement_bin(view.displacement))
         if grids_done[key] < grids_per_group:
             grids_done[key] += 1
             name = f"{view.family}_{key[1]:.2f}m_{view.scene}_{view.item}.png".replace("/", "-")
