@@ -19,7 +19,6 @@ from r2c.data.pair_store import PairStore
 
 REPO = Path(__file__).resolve().parents[1]
 R2C = REPO / ".venv" / "bin" / "r2c"
-EXAMPLE = REPO / "datasets" / "examples" / "libero-mini"
 
 
 def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
@@ -229,8 +228,7 @@ def test_corrupt_video_skipped_on_request(corrupt, tmp_path, capsys):
     assert not (out / "shards" / "episode_000001").exists()
 
 
-@pytest.mark.skipif(not EXAMPLE.is_dir(), reason="the bundled example dataset is not recorded yet")
-def test_example_dataset_default_root(tmp_path, capsys):
+def test_example_dataset_default_root(example_dataset, tmp_path, capsys):
     # No --root: the bundled example dataset is the default.
     out = tmp_path / "example"
     code, _, _ = run_cli(["--out", str(out), "--max-frames", "2", "--workers", "2"], capsys)
@@ -238,14 +236,14 @@ def test_example_dataset_default_root(tmp_path, capsys):
     store = PairStore(out)
     assert len(store) >= 2
     assert store[0]["meta"]["camera"] == "observation.images.agentview"  # not the wrist camera
+    assert store[0]["meta"]["root"] == str(example_dataset.resolve())
     assert (out / "preview.png").is_file()
 
 
-@pytest.mark.skipif(not EXAMPLE.is_dir(), reason="the bundled example dataset is not recorded yet")
-def test_example_dataset_geometric(tmp_path, capsys):
+def test_example_dataset_geometric(example_dataset, tmp_path, capsys):
     out = tmp_path / "geometric"
     code, _, _ = run_cli(
-        ["--root", str(EXAMPLE), "--out", str(out), "--degradation", "geometric", "--max-frames", "2"], capsys
+        ["--root", str(example_dataset), "--out", str(out), "--degradation", "geometric", "--max-frames", "2"], capsys
     )
     assert code == 0
     store = PairStore(out)

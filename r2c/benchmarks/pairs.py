@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from r2c.atomic import atomic_write_json
-from r2c.data.build_pairs import BuildConfig, build_pairs, cpu_count, single_threaded
+from r2c.data.build_pairs import BuildConfig, build_pairs, cpu_count
 from r2c.data.build_pairs_cli import DEFAULT_ROOT
+from r2c.data.build_runner import single_threaded
 from r2c.data.lerobot_source import open_source, read_frames, sample_frame_indices
 
 

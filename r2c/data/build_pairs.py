@@ -4,9 +4,10 @@ How a build runs:
 
 1. plan (main process): open the dataset, choose the camera, sample each episode's frames, split whole episodes
    into train/val from the seed, and keep the episodes of this machine's slice (``--num-shards/--shard-index``);
-2. build: one shard per episode, written by one worker process (``--workers``); a shard whose ``pairs.json``
-   exists is complete and skipped, a partial one is deleted and rebuilt. Each pair's RNG is a function of
-   (seed, episode, frame) only, so the bytes do not depend on the worker count or order;
+2. build (:mod:`r2c.data.shard_builder`, run by :mod:`r2c.data.build_runner`): one shard per episode, written
+   by one worker process (``--workers``); a shard whose ``pairs.json`` exists is complete and skipped, a
+   partial one is deleted and rebuilt. Each pair's RNG is a function of (seed, episode, frame) only, so the
+   bytes do not depend on the worker count or order;
 3. finish: whichever run finds every episode of the dataset done (built or skipped) writes ``skipped.json``,
    ``preview.png`` and, last, ``manifest.json``, the marker of a complete store.
 
@@ -16,15 +17,11 @@ job array) with different ones is refused, so a store is never a mix of two buil
 
 from __future__ import annotations
 
-import multiprocessing as mp
+import json
 import os
-import queue as queue_module
-import shutil
 import time
-from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -32,22 +29,14 @@ import numpy as np
 
 from r2c.atomic import atomic_write_bytes, atomic_write_json
 from r2c.data import pair_store
-from r2c.data.degrade import AppendixConfig, Degradation, config_record, degrade_appendix, pair_rng
-from r2c.data.degrade_geometric import GeometricConfig, degrade_geometric
+from r2c.data.build_runner import pool_context, run_tasks
+from r2c.data.degrade import AppendixConfig, config_record
+from r2c.data.degrade_geometric import GeometricConfig
 from r2c.data.degrade_geometric import config_record as geometric_record
-from r2c.data.lerobot_source import (
-    DECODE_BATCH,
-    EpisodeReadError,
-    EpisodeSource,
-    open_source,
-    read_depth,
-    read_frames,
-    read_intrinsics,
-    sample_frame_indices,
-    scale_intrinsics,
-)
-from r2c.data.pair_store import Pair, ShardWriter, read_png, read_shard_index, shard_complete, shard_dir
+from r2c.data.lerobot_source import EpisodeReadError, open_source, sample_frame_indices
+from r2c.data.pair_store import read_png, read_shard_index, shard_complete, shard_dir
 from r2c.data.preview import pick_evenly, preview_grid
+from r2c.data.shard_builder import STREAM_SPLIT, ShardTask
 from r2c.errors import R2CError
 
 BUILD_FILE = "build.json"
@@ -55,9 +44,6 @@ SKIPPED_FILE = "skipped.json"
 PREVIEW_FILE = "preview.png"
 SKIP_DIR = "skips"  # one marker per skipped episode, so machines of a job array can merge their skips
 DEGRADATIONS = ("appendix", "geometric", "mix")
-# RNG streams (the fourth seed word) kept apart so adding a draw in one place never shifts another.
-_STREAM_SPLIT = 1
-_STREAM_CHOICE = 2
 
 
 @dataclass(frozen=True)
@@ -108,26 +94,6 @@ class BuildConfig:
             raise R2CError(f"--degradation takes one of {', '.join(DEGRADATIONS)}, got {self.degradation}.")
 
 
-@dataclass(frozen=True)
-class ShardTask:
-    """One episode's work: picklable, sent to a worker process."""
-
-    out: str
-    shard: str
-    split: str
-    source: EpisodeSource
-    frame_indices: tuple[int, ...]
-    size: tuple[int, int] | None
-    severity: tuple[float, float]
-    seed: int
-    degradation: str
-    appendix: AppendixConfig
-    provenance: dict[str, Any]
-    geometric: GeometricConfig = field(default_factory=GeometricConfig)
-    mix_geometric_share: float = 0.5
-    native_size: tuple[int, int] | None = None  # the camera's stored (H, W): what the intrinsics refer to
-
-
 @dataclass
 class BuildReport:
     """What a run did. ``complete`` is True when the store's manifest exists after the run."""
@@ -163,7 +129,7 @@ def split_episodes(episodes: Sequence[int], val_fraction: float, seed: int) -> d
     n_val = round(val_fraction * n)
     if val_fraction > 0 and n >= 2:
         n_val = min(max(n_val, 1), n - 1)
-    order = np.random.default_rng([int(seed), 0, 0, _STREAM_SPLIT]).permutation(n)
+    order = np.random.default_rng([int(seed), 0, 0, STREAM_SPLIT]).permutation(n)
     val = {episodes[i] for i in order[:n_val]}
     return {e: ("val" if e in val else "train") for e in episodes}
 
@@ -173,120 +139,6 @@ def slice_episodes(episodes: Sequence[int], num_shards: int, shard_index: int) -
     return sorted(int(e) for e in episodes)[shard_index::num_shards]
 
 
-# Worker side -------------------------------------------------------------------------------------------------
-_progress_queue: Any = None
-
-
-def _init_worker(progress_queue: Any) -> None:
-    """Worker start-up: one thread for each library (the workers are the parallelism) and the progress queue."""
-    global _progress_queue
-    _progress_queue = progress_queue
-    import cv2
-
-    cv2.setNumThreads(1)
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # torch only comes in through LeRobot's decoder
-        pass
-
-
-def _report_progress(frames: int) -> None:
-    if _progress_queue is not None and frames:
-        _progress_queue.put(frames)
-
-
-def _frames_with_geometry(
-    task: ShardTask,
-) -> Iterator[tuple[int, np.ndarray, np.ndarray | None, np.ndarray | None]]:
-    """Yield (frame_index, rgb, depth or None, K or None) in frame order; depth and K (scaled to the output
-    size) only when the task's degradation can use them. Read in the decoder's batches to bound memory."""
-    source = task.source
-    if task.degradation == "appendix":
-        for frame_index, rgb in read_frames(source, task.frame_indices, task.size):
-            yield frame_index, rgb, None, None
-        return
-    for start in range(0, len(task.frame_indices), DECODE_BATCH):
-        batch = task.frame_indices[start : start + DECODE_BATCH]
-        frames = list(read_frames(source, batch, task.size))
-        out_size = frames[0][1].shape[:2]
-        depths = read_depth(source, batch, out_size)
-        ks = read_intrinsics(source, batch)
-        native = task.native_size or out_size
-        for (frame_index, rgb), depth, k in zip(frames, depths, ks, strict=True):
-            yield frame_index, rgb, depth, scale_intrinsics(k, native, out_size)
-
-
-def degrade_pair(
-    task: ShardTask, frame_index: int, target: np.ndarray, depth: np.ndarray | None, k: np.ndarray | None
-) -> Degradation:
-    """The degradation of one pair, chosen and drawn from the pair's own RNG streams."""
-    episode = task.source.episode_index
-    rng = pair_rng(task.seed, episode, frame_index)
-    use_geometric = task.degradation == "geometric"
-    if task.degradation == "mix":
-        choice = pair_rng(task.seed, episode, frame_index, _STREAM_CHOICE)
-        use_geometric = bool(choice.random() < task.mix_geometric_share)
-    if use_geometric and depth is not None and k is not None:
-        result = degrade_geometric(target, depth, k, rng, task.severity, task.geometric, task.appendix)
-        if result is not None:
-            return result
-        result = degrade_appendix(target, pair_rng(task.seed, episode, frame_index), task.severity, task.appendix)
-        result.params["fallback"] = "too little valid depth for the geometric degradation"
-        return result
-    return degrade_appendix(target, rng, task.severity, task.appendix)
-
-
-def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Build one episode's shard and return its manifest entry (name, count, episode_index, split).
-
-    Reads the episode's frames, degrades each with its own RNG and writes the pairs, then the shard index.
-    A partial shard left by a killed run is removed first. Raises EpisodeReadError when the episode cannot be
-    read (the partial shard is removed then too).
-    """
-    report = progress or _report_progress
-    cpu_started = time.process_time()
-    out = Path(task.out)
-    folder = shard_dir(out, task.shard)
-    if folder.exists():
-        shutil.rmtree(folder)
-    writer = ShardWriter(out, task.shard)
-    source = task.source
-    pending = 0
-    try:
-        for frame_index, target, depth, k in _frames_with_geometry(task):
-            result = degrade_pair(task, frame_index, target, depth, k)
-            meta = {
-                "split": task.split,
-                "episode_index": source.episode_index,
-                "frame_index": int(frame_index),
-                "timestamp": round(frame_index / source.fps, 6),
-                "seed": task.seed,
-                "rng": [task.seed, source.episode_index, int(frame_index)],
-                **task.provenance,
-                **result.params,
-            }
-            writer.add(Pair(result.image, target, result.mask, meta))
-            pending += 1
-            if pending >= 4:
-                report(pending)
-                pending = 0
-    except BaseException:
-        shutil.rmtree(folder, ignore_errors=True)
-        raise
-    rows = writer.close()
-    report(pending)
-    return {
-        "name": task.shard,
-        "count": len(rows),
-        "episode_index": source.episode_index,
-        "split": task.split,
-        "cpu_s": time.process_time() - cpu_started,
-    }
-
-
-# Main side ---------------------------------------------------------------------------------------------------
 def _identity(config: BuildConfig, provenance: dict[str, Any]) -> dict[str, Any]:
     """The arguments and dataset facts that decide the store's bytes (not workers, slice or on-error)."""
     return {
@@ -316,8 +168,6 @@ def _check_out(out: Path, identity: dict[str, Any]) -> None:
     """Refuse an --out that holds something else; record the identity for later runs and other machines."""
     build_path = out / BUILD_FILE
     if build_path.is_file():
-        import json
-
         try:
             previous = json.loads(build_path.read_text())
         except json.JSONDecodeError:
@@ -340,123 +190,6 @@ def _skip_marker(out: Path, shard: str) -> Path:
     return out / SKIP_DIR / f"{shard}.json"
 
 
-def _run_tasks(
-    tasks: Sequence[ShardTask], config: BuildConfig, on_done: Callable[[ShardTask, dict | None, Exception | None], None]
-) -> tuple[float, float]:
-    """Run the shard tasks in-process (one worker) or in a process pool, with a frames/s progress bar.
-
-    Returns (seconds to start the workers, seconds of work once they run).
-    """
-    from tqdm import tqdm
-
-    total = sum(len(t.frame_indices) for t in tasks)
-    # Without an explicit ``disable`` tqdm honours TQDM_DISABLE=1 from the environment.
-    quiet = {} if config.progress else {"disable": True}
-    bar = tqdm(total=total, unit=" frames", desc="build-pairs", dynamic_ncols=True, **quiet)
-    try:
-        if config.workers == 1 or len(tasks) <= 1:
-            started = time.perf_counter()
-            _run_inline(tasks, bar, on_done)
-            return 0.0, time.perf_counter() - started
-        return _run_pool(tasks, config.workers, bar, on_done)
-    finally:
-        bar.close()
-
-
-def _run_inline(tasks: Sequence[ShardTask], bar: Any, on_done: Callable) -> None:
-    with single_threaded():
-        for task in tasks:
-            try:
-                entry = build_shard(task, progress=bar.update)
-            except EpisodeReadError as err:
-                on_done(task, None, err)
-                continue
-            on_done(task, entry, None)
-
-
-@contextmanager
-def single_threaded() -> Iterator[None]:
-    """One thread for OpenCV and torch (LeRobot's decoder returns torch tensors) while building in-process, as
-    in a pool worker: on a shared machine their thread pools only contend. Restores the settings after."""
-    import cv2
-    import torch
-
-    cv_threads, torch_threads = cv2.getNumThreads(), torch.get_num_threads()
-    cv2.setNumThreads(1)
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        cv2.setNumThreads(cv_threads)
-        torch.set_num_threads(torch_threads)
-
-
-_PRELOAD = ["r2c.data.build_pairs", "lerobot.datasets.video_utils"]
-
-
-def _pool_context(start: bool = False) -> mp.context.BaseContext:
-    """forkserver where the platform has it (workers fork from a clean server that imported the heavy modules
-    once), else spawn; never plain fork from a process that may hold threads. ``start`` launches the fork
-    server now, so its imports overlap with the main process opening the dataset."""
-    if "forkserver" in mp.get_all_start_methods():
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(_PRELOAD)
-        if start:
-            from multiprocessing import forkserver
-
-            forkserver.ensure_running()
-        return ctx
-    return mp.get_context("spawn")
-
-
-def _warm_up(seconds: float) -> int:
-    """A trivial task that keeps its worker busy briefly, so each warm-up task lands on its own process."""
-    time.sleep(seconds)
-    return os.getpid()
-
-
-def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Callable) -> tuple[float, float]:
-    started = time.perf_counter()
-    ctx = _pool_context()
-    progress = ctx.Queue()
-    workers = min(workers, len(tasks))
-    # Longest episodes first, so one long episode does not finish alone at the end.
-    ordered = sorted(tasks, key=lambda t: -len(t.frame_indices))
-    with ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(progress,)
-    ) as pool:
-        # Start every worker before timing the work, so frames/s measures building, not process start-up.
-        for future in [pool.submit(_warm_up, 0.05) for _ in range(workers)]:
-            future.result()
-        ready = time.perf_counter()
-        futures: dict[Future, ShardTask] = {pool.submit(build_shard, t): t for t in ordered}
-        pending = set(futures)
-        try:
-            while pending:
-                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
-                _drain(progress, bar)
-                for future in sorted(done, key=lambda f: futures[f].shard):
-                    err = future.exception()
-                    if err is not None and not isinstance(err, EpisodeReadError):
-                        raise err
-                    on_done(futures[future], future.result() if err is None else None, err)
-        except BaseException:
-            for future in pending:
-                future.cancel()
-            raise
-        finally:
-            _drain(progress, bar)
-    return ready - started, time.perf_counter() - ready
-
-
-def _drain(progress: Any, bar: Any) -> None:
-    while True:
-        try:
-            bar.update(progress.get_nowait())
-        except queue_module.Empty:
-            return
-
-
 def build_pairs(config: BuildConfig) -> BuildReport:
     """Build (or finish) the pair store ``config.out``; see the module docstring for the steps.
 
@@ -467,7 +200,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
     started = time.perf_counter()
     out = Path(config.out).expanduser().resolve()
     if config.workers > 1:
-        _pool_context(start=True)
+        pool_context(start=True)
     source = open_source(config.repo_id, config.root)
     camera = source.resolve_camera(config.camera)
     geometric = config.degradation != "appendix"
@@ -540,7 +273,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         atomic_write_json(marker, record)
         report.skipped.append(record)
 
-    report.startup_seconds, report.work_seconds = _run_tasks(tasks, config, on_done)
+    report.startup_seconds, report.work_seconds = run_tasks(tasks, config.workers, config.progress, on_done)
     _finish(out, [e for e in episodes if e not in empty], splits, identity, provenance, config, report)
     report.seconds = time.perf_counter() - started
     return report
@@ -556,8 +289,6 @@ def _finish(
     report: BuildReport,
 ) -> None:
     """Write skipped.json, preview.png and manifest.json when every episode of the dataset is done."""
-    import json
-
     shards: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
     missing = 0
@@ -605,12 +336,6 @@ def _write_preview(out: Path, shards: Sequence[dict[str, Any]], wanted: int) -> 
     atomic_write_bytes(out / PREVIEW_FILE, pair_store.encode_png(preview_grid(triples)))
 
 
-def config_summary(config: BuildConfig) -> dict[str, Any]:
-    """The run's arguments as plain JSON (for logs and benchmarks)."""
-    record = asdict(config)
-    record["out"] = str(config.out)
-    return record
-
-
 def cpu_count() -> int:
+    """CPUs this process may run on."""
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

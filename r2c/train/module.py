@@ -168,15 +168,20 @@ class R2CModule(L.LightningModule):
         x, y = self._to_float(batch)
         pred = self.net(x).float().clamp(0.0, 1.0)
         self._val_images += len(x)  # on this process; summed over processes at the epoch end
-        mask = batch["mask"].float()  # (B, 1, H, W), 1 where the input pixel was missing
+        # Metrics in fp32 even under mixed precision (SSIM's Gaussian filter is a convolution autocast would cast).
+        with torch.autocast(device_type=self.device.type, enabled=False):
+            self._update_metrics(x.float(), pred, y.float(), batch["mask"].float())
+
+    def _update_metrics(self, x: torch.Tensor, pred: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> None:
+        """x, pred, y: float (B, 3, H, W) in [0, 1]; mask: float (B, 1, H, W), 1 where the input pixel is missing."""
         ssim, ssim_map = structural_similarity_index_measure(
             pred, y, data_range=1.0, reduction="none", return_full_image=True
         )
         self.val_psnr.update(pred, y)
         self.val_ssim.update(ssim)
         # The input itself as a restoration: the baseline the network must beat.
-        self.val_psnr_input.update(x.float(), y)
-        self.val_ssim_input.update(structural_similarity_index_measure(x.float(), y, data_range=1.0, reduction="none"))
+        self.val_psnr_input.update(x, y)
+        self.val_ssim_input.update(structural_similarity_index_measure(x, y, data_range=1.0, reduction="none"))
         has_missing = mask.flatten(1).sum(1) > 0
         self.val_missing_fraction.update(mask.flatten(1).mean(1))
         if bool(has_missing.any()):
