@@ -27,6 +27,23 @@ def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
     return code, captured.out, captured.err
 
 
+def descendants(pid: int) -> list[int]:
+    """Process ids of every descendant of ``pid`` (Linux /proc)."""
+    parents: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        parents.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = [], [pid]
+    while todo:
+        for child in parents.get(todo.pop(), []):
+            found.append(child)
+            todo.append(child)
+    return found
+
+
 def store_files(root: Path) -> dict[str, bytes]:
     """Every non-hidden file of a store, by relative path (hidden files are atomic-write leftovers)."""
     return {
@@ -134,15 +151,23 @@ def test_workers_and_resume_after_kill_give_identical_bytes(longer, tmp_path, ca
     reference = store_files(one)
     assert store_files(two) == reference
 
-    # A user's run, killed with SIGKILL once the first shard is complete (so mid-way through the next one).
+    # A user's run with 2 workers, killed with SIGKILL once the first shard is complete (so mid-way through
+    # the others); its worker processes must not outlive it.
     env = {**os.environ, "TQDM_DISABLE": "1"}
-    proc = subprocess.Popen([str(R2C), "build-pairs", *args, "--out", str(killed)], env=env, cwd=tmp_path)
+    cmd = [str(R2C), "build-pairs", *args, "--out", str(killed), "--workers", "2"]
+    proc = subprocess.Popen(cmd, env=env, cwd=tmp_path)
     deadline = time.monotonic() + 120
     while not list(killed.glob("shards/*/pairs.json")) and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
+    children = descendants(proc.pid)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (killed / "manifest.json").exists(), "the run finished before it could be killed"
+    assert children, "the run had no worker processes"
+    deadline = time.monotonic() + 15
+    while any(Path(f"/proc/{pid}").exists() for pid in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(Path(f"/proc/{pid}").exists() for pid in children), "worker processes outlived the build"
     with pytest.raises(Exception, match="incomplete"):
         PairStore(killed)
     code, stdout, _ = run_cli([*args, "--out", str(killed)], capsys)

@@ -99,7 +99,7 @@ def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Calla
     # Longest episodes first, so one long episode does not finish alone at the end.
     ordered = sorted(tasks, key=lambda t: -len(t.frame_indices))
     with ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=init_worker, initargs=(progress,)
+        max_workers=workers, mp_context=ctx, initializer=init_worker, initargs=(progress, os.getpid())
     ) as pool:
         # Start every worker before timing the work, so frames/s measures building, not process start-up.
         for future in [pool.submit(_warm_up, 0.05) for _ in range(workers)]:

@@ -7,7 +7,9 @@ or the order of work, so the bytes of a shard do not depend on ``--workers``.
 
 from __future__ import annotations
 
+import os
 import shutil
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -58,8 +60,10 @@ class ShardTask:
 _progress_queue: Any = None
 
 
-def init_worker(progress_queue: Any) -> None:
-    """Worker start-up: one thread for each library (the workers are the parallelism) and the progress queue."""
+def init_worker(progress_queue: Any, parent_pid: int | None = None) -> None:
+    """Worker start-up: one thread for each library (the workers are the parallelism), the progress queue, and
+    a watchdog that ends the worker when the build process is gone (a ``kill -9`` of the build would otherwise
+    leave forkserver workers finishing shards, or idling, on their own)."""
     global _progress_queue
     _progress_queue = progress_queue
     import cv2
@@ -71,6 +75,19 @@ def init_worker(progress_queue: Any) -> None:
         torch.set_num_threads(1)
     except ImportError:  # torch only comes in through LeRobot's decoder
         pass
+    if parent_pid is not None:
+        threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="r2c-parent-watch").start()
+
+
+def _watch_parent(parent_pid: int, interval_s: float = 0.5) -> None:
+    while True:
+        time.sleep(interval_s)
+        try:
+            os.kill(parent_pid, 0)  # signal 0: only checks that the process exists
+        except ProcessLookupError:
+            os._exit(1)  # a partial shard is rebuilt by the next run
+        except PermissionError:  # exists, owned by someone else (the pid was reused): treat as gone
+            os._exit(1)
 
 
 def _report_progress(frames: int) -> None:
