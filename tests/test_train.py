@@ -217,3 +217,24 @@ def test_bundled_recipes_parse(recipe: str, tmp_path: Path, monkeypatch: pytest.
     if cli.model.hparams.lambda_per > 0:  # the paper's objective says where the VGG weights go
         with pytest.raises(R2CError, match=r"vgg16-397923af\.pth"):
             cli.model.check_ready()
+
+
+def test_validation_metrics_by_hand() -> None:
+    from r2c.train import R2CModule
+
+    module = R2CModule(net="r2c-tiny")
+    target = torch.full((2, 3, 16, 16), 0.5)
+    pred = target.clone()
+    mask = torch.zeros(2, 1, 16, 16)
+    mask[0, :, :4] = 1  # frame 0: a quarter of its pixels missing, each off by 0.1 in the output
+    pred[0, :, :4] += 0.1
+    module._update_metrics(torch.zeros_like(target), pred, target, mask)
+    # Pooled over all 2*3*16*16 values: MSE = 0.01 * (1/8) -> 29.03 dB; over the missing pixels only: 20 dB.
+    assert float(module.val_psnr.compute()) == pytest.approx(-10 * np.log10(0.01 / 8), abs=1e-3)
+    assert -10 * np.log10(float(module.val_mse_missing.compute())) == pytest.approx(20.0, abs=1e-3)
+    assert float(module.val_missing_fraction.compute()) == pytest.approx(0.125)
+    assert float(module.val_psnr_input.compute()) == pytest.approx(-10 * np.log10(0.25), abs=1e-3)
+    # Clean frames only (no missing pixel anywhere): the missing-pixel figure is undefined, not a number.
+    clean = R2CModule(net="r2c-tiny")
+    clean._update_metrics(target, target, target, torch.zeros(2, 1, 16, 16))
+    assert np.isnan(float(clean.val_mse_missing.compute()))

@@ -11,7 +11,7 @@ from typing import Any
 _EXPORTS: dict[str, str] = {
     "PairStore": "r2c.data.pair_store",
     "Pair": "r2c.data.pair_store",
-    "PairDataModule": "r2c.data.datamodule",
+    "R2CDataModule": "r2c.data.datamodule",
 }
 
 __all__ = list(_EXPORTS)

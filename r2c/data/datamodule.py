@@ -89,8 +89,8 @@ class R2CDataModule(L.LightningDataModule):
         max_val_pairs: int | None = None,
     ) -> None:
         super().__init__()
-        if crop_size < 8 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
-            raise R2CError("data.crop_size must be >= 8, batch sizes >= 1 and num_workers >= 0.")
+        if crop_size < 8 or batch_size < 1 or val_batch_size < 1 or num_workers < 0 or (max_val_pairs or 1) < 1:
+            raise R2CError("data.crop_size must be >= 8, batch sizes and max_val_pairs >= 1 and num_workers >= 0.")
         self.save_hyperparameters()
         self.root = root
         self.crop_size = crop_size
@@ -129,12 +129,13 @@ class R2CDataModule(L.LightningDataModule):
         self.check()
 
     def _loader(self, dataset: Dataset, batch_size: int, train: bool) -> DataLoader:
-        workers = self.num_workers
+        # Validation frames are few and whole: one worker at most leaves the cores to training.
+        workers = self.num_workers if train else min(self.num_workers, 1)
         return DataLoader(
             dataset,
             batch_size=batch_size,
             shuffle=train,
-            # Equal-sized batches in training; never drop validation frames.
+            # Equal-sized training batches; never drop validation frames.
             drop_last=train and len(dataset) >= batch_size,
             num_workers=workers,
             persistent_workers=workers > 0,
@@ -149,12 +150,4 @@ class R2CDataModule(L.LightningDataModule):
     def val_dataloader(self) -> DataLoader:
         self.check()
         assert self.val_set is not None
-        # Validation frames are few and whole; one worker at most keeps the cores for training.
-        return DataLoader(
-            self.val_set,
-            batch_size=self.val_batch_size,
-            shuffle=False,
-            num_workers=min(self.num_workers, 1),
-            persistent_workers=self.num_workers > 0,
-            pin_memory=torch.cuda.is_available(),
-        )
+        return self._loader(self.val_set, self.val_batch_size, train=False)

@@ -14,7 +14,6 @@ under ``trainer.default_root_dir`` (default ``checkpoints/<name>/``):
 
 from __future__ import annotations
 
-import json
 import math
 import netrc
 import os
@@ -27,6 +26,7 @@ from typing import Any, Literal
 
 import torch
 from jsonargparse import ArgumentError
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch import Callback, Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
@@ -177,6 +177,8 @@ def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[s
             cli = R2CLightningCLI(["--config", str(recipe), *argv[1:]], extra_callbacks)
     except ArgumentError as err:
         raise R2CError(_argument_error_sentence(err)) from None
+    except MisconfigurationException as err:  # e.g. --trainer.accelerator=gpu on a machine without one
+        raise R2CError(f"invalid trainer settings: {' '.join(str(err).split())[:300]}") from None
     model, data, trainer = cli.model, cli.datamodule, cli.trainer
     root = Path(trainer.default_root_dir)
     ckpt_path = cli.config.ckpt_path
@@ -190,14 +192,13 @@ def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[s
     trainer.fit(model, datamodule=data, ckpt_path=ckpt_path)
     if trainer.interrupted:
         raise R2CError("training was interrupted; resume with --ckpt_path=last.")
-    metrics_path = root / VAL_METRICS_FILE
-    last_step = _read_json(metrics_path).get("step") if metrics_path.is_file() else None
-    if last_step != trainer.global_step:
+    # Decided from the module's own state, identical on every DDP process (a file written by rank 0 is not).
+    if model.last_val_step != trainer.global_step:
         # The run did not end on a validation step: validate the final weights and keep them as last.ckpt.
         trainer.validate(model, datamodule=data, verbose=False)
         trainer.save_checkpoint(root / "last.ckpt")
         _maybe_update_best(cli.checkpoint, trainer, model, root)
-    metrics = _read_json(metrics_path)
+    metrics = {"step": model.last_val_step, **(model.last_val_metrics or {})}
     if trainer.is_global_zero:
         _print_summary(root, metrics)
     return {"root": root, "metrics": metrics, "best": root / "best.ckpt", "last": root / "last.ckpt"}
@@ -208,10 +209,6 @@ def _maybe_update_best(ckpt: ModelCheckpoint, trainer: Trainer, model: R2CModule
     best = ckpt.best_model_score
     if psnr is not None and (best is None or psnr > float(best) or not (root / "best.ckpt").is_file()):
         trainer.save_checkpoint(root / "best.ckpt")
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    return json.loads(path.read_text())
 
 
 def _fmt(value: float | None, unit: str = "") -> str:

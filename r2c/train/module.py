@@ -63,6 +63,8 @@ class R2CModule(L.LightningModule):
         grid_images: int = 4,
     ) -> None:
         super().__init__()
+        if min(lambda_pix, lambda_col, lambda_per, rho) < 0 or lr <= 0 or grid_images < 0:
+            raise R2CError("model loss weights (lambda_*, rho) must be >= 0 and model.lr > 0.")
         config = resolve_config(net)
         self.save_hyperparameters()
         # Store the resolved architecture (plain lists and ints) so a checkpoint rebuilds exactly this network.
@@ -82,6 +84,7 @@ class R2CModule(L.LightningModule):
         self.val_missing_fraction = MeanMetric()
         self._grid_rows: list[np.ndarray] = []
         self.last_val_metrics: dict[str, Any] | None = None
+        self.last_val_step: int | None = None
         self._channels_last = False  # decided in setup(), once the device is known
         self._val_images = 0
 
@@ -182,13 +185,13 @@ class R2CModule(L.LightningModule):
         # The input itself as a restoration: the baseline the network must beat.
         self.val_psnr_input.update(x, y)
         self.val_ssim_input.update(structural_similarity_index_measure(x, y, data_range=1.0, reduction="none"))
-        has_missing = mask.flatten(1).sum(1) > 0
         self.val_missing_fraction.update(mask.flatten(1).mean(1))
-        if bool(has_missing.any()):
-            # Missing pixels only: their pooled squared error, and the local SSIM map averaged over them.
-            count = mask.flatten(1).sum(1)[has_missing] * pred.shape[1]
-            self.val_mse_missing.update(masked_mean((pred - y).square(), mask)[has_missing], weight=count)
-            self.val_ssim_missing.update(masked_mean(ssim_map, mask)[has_missing], weight=count)
+        # Missing pixels only: their pooled squared error, and the local SSIM map averaged over them. Frames without
+        # missing pixels enter with weight 0, so every DDP process updates (and later syncs) the same metrics; no
+        # missing pixel anywhere gives 0/0 = NaN, reported as null.
+        count = mask.flatten(1).sum(1) * pred.shape[1]
+        self.val_mse_missing.update(masked_mean((pred - y).square(), mask), weight=count)
+        self.val_ssim_missing.update(masked_mean(ssim_map, mask), weight=count)
         if len(self._grid_rows) < self.hparams.grid_images:
             for i in range(min(len(x), self.hparams.grid_images - len(self._grid_rows))):
                 self._grid_rows.append(grid_row(x[i], pred[i], y[i]))
@@ -201,7 +204,6 @@ class R2CModule(L.LightningModule):
         }
         values = {}
         for name, metric in metrics.items():
-            # A MeanMetric that saw nothing (no missing pixels anywhere) computes NaN; report it as null.
             value = float(metric.compute()) if metric.update_called else float("nan")
             metric.reset()
             if name == "psnr_missing" and not math.isnan(value):
@@ -214,6 +216,7 @@ class R2CModule(L.LightningModule):
         count = torch.tensor(float(self._val_images), device=self.device)
         self._val_images = int(self.trainer.strategy.reduce(count, reduce_op="sum").item())  # over all processes
         self.last_val_metrics = {k: (None if math.isnan(v) else round(v, 4)) for k, v in values.items()}
+        self.last_val_step = int(self.global_step)  # the same on every process (DDP decisions rely on it)
         self._write_outputs()
 
     @rank_zero_only
