@@ -2,8 +2,8 @@
 
 Overrides use LightningCLI's syntax (``--trainer.max_steps=20 --data.root=DIR --model.net=r2c-tiny``). Besides the
 ``trainer``, ``model`` and ``data`` sections a recipe has ``name`` (run name), ``log`` (auto | wandb | csv |
-tensorboard | none), ``wandb_project``, ``seed_everything`` and ``ckpt_path`` (resume). Every output of a run goes
-under ``trainer.default_root_dir`` (default ``checkpoints/<name>/``):
+tensorboard | none), ``wandb_project``, ``threads`` (torch CPU threads), ``seed_everything`` and ``ckpt_path``
+(resume). Every output of a run goes under ``trainer.default_root_dir`` (default ``checkpoints/<name>/``):
 
     DIR/last.ckpt, DIR/best.ckpt     Lightning checkpoints (best by val/psnr)
     DIR/val_metrics.json             figures of the latest validation (the final one once the run ends)
@@ -79,6 +79,9 @@ class R2CLightningCLI(LightningCLI):
                  "CSV alone when wandb is not installed",
         )
         parser.add_argument("--wandb_project", type=str, default="r2c", help="wandb project name")
+        parser.add_argument("--threads", type=int | None, default=None,
+                            help="torch CPU threads (default: torch's choice); 1 is faster on a CPU shared with "
+                                 "other jobs, where threads waiting on each other stall")
         parser.add_argument("--ckpt_path", type=str | None, default=None,
                             help="checkpoint to resume from ('last' = DIR/last.ckpt)")
 
@@ -86,6 +89,8 @@ class R2CLightningCLI(LightningCLI):
         cfg = self.config
         if not re.fullmatch(r"[A-Za-z0-9._-]+", cfg.name):
             raise R2CError(f"run name '{cfg.name}' may only use letters, digits, '.', '_' and '-'.")
+        if cfg.threads:
+            torch.set_num_threads(cfg.threads)
         if cfg.trainer.default_root_dir is None:
             cfg.trainer.default_root_dir = os.path.join("checkpoints", cfg.name)
         max_steps = cfg.trainer.max_steps
