@@ -18,7 +18,6 @@ import ctypes
 import json
 import os
 import sys
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_bytes, atomic_write_json
 from r2c.errors import R2CError
 
 MANIFEST = "manifest.json"
@@ -74,11 +73,11 @@ def encode_png(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def read_png(path: Path, color: bool) -> np.ndarray:
-    """Read a PNG as uint8 RGB (H, W, 3) when ``color`` else grayscale (H, W)."""
+def read_png(path: Path, color: bool, what: str = "pair image") -> np.ndarray:
+    """Read a PNG as uint8 RGB (H, W, 3) when ``color`` else grayscale (H, W); ``what`` names it in errors."""
     image = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
     if image is None:
-        raise R2CError(f"cannot read pair image {path}: the file is missing or corrupt.")
+        raise R2CError(f"cannot read {what} {path}: the file is missing or corrupt.")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if color else image
 
 
@@ -89,19 +88,6 @@ def shard_dir(root: Path, shard: str) -> Path:
 def shard_complete(root: Path, shard: str) -> bool:
     """True when the shard's index file exists (it is written after all of the shard's images)."""
     return (shard_dir(root, shard) / SHARD_INDEX).is_file()
-
-
-def _write_replace(path: Path, data: bytes) -> None:
-    """Write through a temporary file and rename: a killed process leaves the old file or the new one, never
-    half of one. No fsync here: :meth:`ShardWriter.close` makes the whole shard durable at once."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _flush_to_disk(folder: Path, files: Sequence[Path]) -> None:
@@ -153,7 +139,8 @@ class ShardWriter:
             ("mask", pair.mask.astype(np.uint8) * 255),
         ):
             path = self.folder / f"{stem}.{kind}.png"
-            _write_replace(path, encode_png(image))
+            # No fsync per image: close() makes the whole shard durable at once (one syncfs).
+            atomic_write_bytes(path, encode_png(image), fsync=False)
             self._files.append(path)
         self.rows.append({**pair.meta, "file": stem})
 

@@ -27,6 +27,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from r2c.data.pair_store import read_png
 from r2c.errors import R2CError
 
 FORMAT = "r2c-shiftset"
@@ -69,10 +70,7 @@ class ShiftItem:
 
 def read_rgb_png(path: Path) -> np.ndarray:
     """uint8 RGB (H, W, 3) from a PNG file."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise R2CError(f"cannot read shift-set image {path}: the file is missing or corrupt.")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return read_png(path, color=True, what="shift-set image")
 
 
 def read_depth_png(path: Path) -> np.ndarray:

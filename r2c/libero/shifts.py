@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.data.pair_store import encode_png
 from r2c.errors import R2CError
 from r2c.evaluation.shiftset import FORMAT, MANIFEST, VERSION, ShiftItem, ShiftSet
 from r2c.libero.env import (
@@ -154,13 +155,6 @@ def view_is_usable(depth: np.ndarray, target_distance: float) -> bool:
 # ----------------------------------------------------------------------------------------------------------------
 # Writing
 # ----------------------------------------------------------------------------------------------------------------
-def encode_rgb_png(rgb: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError("OpenCV failed to encode a PNG")
-    return buf.tobytes()
-
-
 def encode_depth_png(depth: np.ndarray) -> bytes:
     """uint16 millimetre PNG of a float32 metre depth map; invalid or beyond 65.535 m -> 0."""
     mm = np.where(np.isfinite(depth) & (depth > 0), np.rint(depth * 1000.0), 0.0)
@@ -280,10 +274,10 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
             info, views = _scene_cameras(scene, config, rng)
             nominal = info.pop("_nominal")
             folder = tmp / "scenes" / scene_id
-            atomic_write_bytes(folder / "nominal_rgb.png", encode_rgb_png(nominal.rgb))
+            atomic_write_bytes(folder / "nominal_rgb.png", encode_png(nominal.rgb))
             atomic_write_bytes(folder / "nominal_depth.png", encode_depth_png(nominal.depth))
             for meta, view in views:
-                atomic_write_bytes(folder / f"{meta['id']}_rgb.png", encode_rgb_png(view.rgb))
+                atomic_write_bytes(folder / f"{meta['id']}_rgb.png", encode_png(view.rgb))
                 atomic_write_bytes(folder / f"{meta['id']}_depth.png", encode_depth_png(view.depth))
                 items_meta.append({"scene": scene_id, **meta})
             scenes_meta.append(

@@ -228,7 +228,7 @@ def _workspace(src_hw: tuple[int, int], dst_hw: tuple[int, int], pad: int) -> _W
     return ws
 
 
-def _splat(rgb: np.ndarray, depth: np.ndarray, proj: _Projector, ws: _Workspace, pad: int) -> None:
+def _splat(depth: np.ndarray, proj: _Projector, ws: _Workspace) -> None:
     """Z-buffered one-pixel splat into ``ws.z`` / ``ws.src``, buffers padded by ``pad`` pixels on every side.
 
     Leaves ``ws.z`` float32 (H'+2p, W'+2p) with +inf where empty (the outermost ring is always empty) and
@@ -400,7 +400,7 @@ def reproject(
     pad = max_gap + 1
     proj = _projector(k_src, k_dst, pose, rgb.shape[:2], pad)
     ws = _workspace(rgb.shape[:2], dst_hw, pad)
-    _splat(rgb, depth, proj, ws, pad)
+    _splat(depth, proj, ws)
     no_fill = np.zeros(dst_hw, bool)
     filled = _close_cracks(ws, pad, max_gap, depth_tolerance) if max_gap else no_fill
     inner = np.s_[pad : pad + dst_hw[0], pad : pad + dst_hw[1]]
