@@ -63,3 +63,16 @@ def test_telea_fills_only_missing_pixels_and_bins() -> None:
     assert np.array_equal(filled[~missing], image[~missing])
     assert filled[missing].min() > 100
     assert displacement_bin(0.323905) == 0.3 and displacement_bin(0.96279) == 1.0
+
+
+def test_shipped_model_keeps_unshifted_views_and_fills_holes(tmp_path: Path) -> None:
+    model = SHIFTS.parents[1].parent / "export" / "r2c-lite-libero.onnx"
+    out = tmp_path / "eval"
+    code = main(["eval", str(SHIFTS), "--model", str(model), "--family", "shift", "--displacements", "0.0", "0.1",
+                 "--out", str(out)])
+    assert code == 0
+    rows = {(r["displacement"], r["method"]): r for r in _summary(out)}
+    # The bar for an unshifted view: the restorer must leave it intact (>= 35 dB).
+    assert float(rows[("0.0", "r2c")]["psnr"]) >= 35.0
+    # On a real 0.1 m shift the model must fill the re-render's holes far better than leaving them black.
+    assert float(rows[("0.1", "r2c")]["psnr_missing"]) > float(rows[("0.1", "rerender")]["psnr_missing"]) + 8
