@@ -23,9 +23,8 @@ from r2c.libero.record import (
     RGB_KEY,
     STATE_KEY,
     WRIST_KEY,
-    parse_index_list,
-    plan_episodes,
 )
+from r2c.libero.selection import parse_index_list, plan_episodes
 
 R2C = [sys.executable, "-m", "r2c.cli"]
 

@@ -24,7 +24,8 @@ import numpy as np
 
 from r2c.atomic import atomic_write_json
 from r2c.errors import R2CError
-from r2c.libero.env import AGENTVIEW, ALLOWED_SUITES, WRIST, LiberoScene, TaskRef, check_suite, num_tasks
+from r2c.libero.env import AGENTVIEW, WRIST, LiberoScene, TaskRef
+from r2c.libero.selection import EpisodePlan, add_scene_arguments, check_size, new_output_dir, plan_from_args
 
 # Feature keys other r2c tools rely on.
 RGB_KEY = "observation.images.agentview"
@@ -59,82 +60,6 @@ def dataset_features(height: int, width: int) -> dict[str, dict[str, Any]]:
     }
 
 
-@dataclass(frozen=True)
-class EpisodePlan:
-    """One episode to record: the LIBERO task, its initial state and the seed of the arm path."""
-
-    suite: str
-    task_index: int
-    init_state: int
-    motion_seed: int
-
-
-def parse_index_list(tokens: Sequence[str], what: str) -> list[int]:
-    """Parse ``["0", "3-5"]`` into ``[0, 3, 4, 5]`` (inclusive ranges, order kept, duplicates dropped)."""
-    out: list[int] = []
-    for token in tokens:
-        try:
-            if "-" in token.strip("-") and not token.startswith("-"):
-                lo, hi = (int(part) for part in token.split("-", 1))
-                values = list(range(lo, hi + 1)) if lo <= hi else []
-            else:
-                values = [int(token)]
-        except ValueError:
-            raise R2CError(f"{what} '{token}' is not an integer or a range like 0-9.") from None
-        if not values or min(values) < 0:
-            raise R2CError(f"{what} '{token}' must be non-negative and a range must not be empty.")
-        out += [v for v in values if v not in out]
-    return out
-
-
-def _motion_seed(seed: int, suite: str, task: int, state: int) -> int:
-    """Seed of one episode's path, independent of which other episodes are recorded."""
-    suite_code = int.from_bytes(suite.encode(), "little") % (2**31)
-    return int(np.random.SeedSequence([seed, suite_code, task, state]).generate_state(1)[0])
-
-
-def plan_episodes(
-    suites: Sequence[str],
-    tasks: Sequence[int] | None,
-    init_states: Sequence[int],
-    episodes: int,
-    seed: int,
-    task_counts: dict[str, int],
-) -> list[EpisodePlan]:
-    """Choose ``episodes`` distinct (suite, task, initial state) triples, alternating suites, seeded.
-
-    Within each suite the (task, state) pairs are shuffled with ``seed``; suites then take turns, so a small
-    recording still spans every suite given. The plan is sorted by suite and task so one simulator serves each task.
-    """
-    rng = np.random.default_rng(seed)
-    pools: list[list[tuple[str, int, int]]] = []
-    for suite in suites:
-        chosen = list(range(task_counts[suite])) if tasks is None else list(tasks)
-        bad = [t for t in chosen if t >= task_counts[suite]]
-        if bad:
-            raise R2CError(
-                f"task index {bad[0]} is out of range for {suite}, which has tasks 0..{task_counts[suite] - 1}."
-            )
-        pool = [(suite, t, s) for t in chosen for s in init_states]
-        pools.append([pool[i] for i in rng.permutation(len(pool))])
-    available = sum(len(p) for p in pools)
-    if episodes > available:
-        raise R2CError(
-            f"--episodes {episodes} asks for more episodes than the {available} distinct "
-            "(suite, task, initial state) choices given."
-        )
-    picked: list[tuple[str, int, int]] = []
-    turn = 0
-    while len(picked) < episodes:
-        pool = pools[turn % len(pools)]
-        if pool:
-            picked.append(pool.pop(0))
-        turn += 1
-    order = {s: i for i, s in enumerate(suites)}
-    picked.sort(key=lambda x: (order[x[0]], x[1], x[2]))
-    return [EpisodePlan(s, t, st, _motion_seed(seed, s, t, st)) for s, t, st in picked]
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="r2c libero record",
@@ -142,11 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
         "a LeRobot v3 dataset with agentview RGB-D, wrist RGB, camera intrinsics/pose and joint states.",
     )
     parser.add_argument("--out", required=True, type=Path, help="dataset root to create (must not exist)")
-    parser.add_argument("--suites", nargs="+", default=list(ALLOWED_SUITES), help="LIBERO suites (default: all 4)")
-    parser.add_argument("--tasks", nargs="+", default=None, help="task indices (e.g. 0 3 5-7) per suite; default all")
-    parser.add_argument(
-        "--init-states", nargs="+", default=["0-39"],
-        help="LIBERO initial-state indices (e.g. 0-39; default %(default)s; 40-49 are left for shift sets)",
+    add_scene_arguments(
+        parser, "0-39",
+        states_help="LIBERO initial-state indices (e.g. 0-39; default %(default)s; 40-49 are left for shift sets)",
+        heldout_help="allow libero_90, the held-out suite; never use such a recording for training or tuning",
     )  # fmt: skip
     parser.add_argument("--episodes", type=int, default=4, help="number of episodes (default %(default)s)")
     parser.add_argument("--frames", type=int, default=30, help="frames per episode (default %(default)s)")
@@ -161,10 +85,6 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode choice and the arm paths")
     parser.add_argument("--repo-id", default=None, help="dataset repo id stored in the metadata (default local/NAME)")
-    parser.add_argument(
-        "--allow-heldout-suite", action="store_true",
-        help="allow libero_90, the held-out suite; never use such a recording for training or tuning",
-    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
@@ -186,26 +106,13 @@ class RecordConfig:
 
 
 def _validate(args: argparse.Namespace) -> RecordConfig:
-    for suite in args.suites:
-        check_suite(suite, args.allow_heldout_suite)
-    if len(set(args.suites)) != len(args.suites):
-        raise R2CError("each suite may be given only once in --suites.")
-    height, width = args.size
-    if not (16 <= height <= 1024 and 16 <= width <= 1024):
-        raise R2CError(f"--size {height} {width} is out of range; use 16..1024 pixels per side.")
+    height, width = check_size(args.size)
     if args.episodes < 1 or args.frames < 1:
         raise R2CError("--episodes and --frames must be at least 1.")
     if args.fps < 1 or args.control_freq % args.fps:
         raise R2CError(f"--control-freq {args.control_freq} must be a positive multiple of --fps {args.fps}.")
-    out = args.out.expanduser().absolute()
-    if out.exists():
-        raise R2CError(f"output folder {out} already exists; choose a new --out or remove it first.")
-    tasks = None if args.tasks is None else parse_index_list(args.tasks, "task index")
-    states = parse_index_list(args.init_states, "initial state")
-    if max(states) >= 50:
-        raise R2CError(f"initial state {max(states)} is out of range; LIBERO tasks have initial states 0..49.")
-    counts = {suite: num_tasks(suite, args.allow_heldout_suite) for suite in args.suites}
-    plan = plan_episodes(args.suites, tasks, states, args.episodes, args.seed, counts)
+    out = new_output_dir(args.out)
+    plan = plan_from_args(args, args.episodes)
     repo_id = args.repo_id or f"local/{out.name}"
     if not 0 <= args.crf <= 63:
         raise R2CError(f"--crf {args.crf} is out of range; AV1 accepts 0..63.")

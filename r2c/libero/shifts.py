@@ -34,15 +34,12 @@ from r2c.errors import R2CError
 from r2c.evaluation.shiftset import FORMAT, MANIFEST, VERSION, ShiftItem, ShiftSet
 from r2c.libero.env import (
     AGENTVIEW,
-    ALLOWED_SUITES,
     LiberoScene,
     axis_angle_matrix,
-    check_suite,
     look_at,
-    num_tasks,
     resolve_task,
 )
-from r2c.libero.record import EpisodePlan, parse_index_list, plan_episodes
+from r2c.libero.selection import EpisodePlan, add_scene_arguments, check_size, new_output_dir, plan_from_args
 
 __all__ = ["FAMILIES", "ShiftItem", "ShiftSet", "main"]
 
@@ -341,11 +338,10 @@ def build_parser() -> argparse.ArgumentParser:
         "external-camera RGB-D views with intrinsics and poses relative to the nominal camera.",
     )
     parser.add_argument("--out", required=True, type=Path, help="shift-set folder to create (must not exist)")
-    parser.add_argument("--suites", nargs="+", default=list(ALLOWED_SUITES), help="LIBERO suites (default: all 4)")
-    parser.add_argument("--tasks", nargs="+", default=None, help="task indices (e.g. 0 3 5-7) per suite; default all")
-    parser.add_argument(
-        "--init-states", nargs="+", default=["40-49"],
-        help="initial-state indices (default %(default)s, kept out of recordings made with the default 0-39)",
+    add_scene_arguments(
+        parser, "40-49",
+        states_help="initial-state indices (default %(default)s, kept out of recordings made with the default 0-39)",
+        heldout_help="allow libero_90 (held out: such a set must never be used for training or tuning)",
     )  # fmt: skip
     parser.add_argument("--scenes", type=int, default=1, help="number of (suite, task, state) scenes (default 1)")
     parser.add_argument(
@@ -364,22 +360,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="pivot of the LIBERO-Plus orbit and distance families (default 0 0 0.8)",
     )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of the scene choice and the camera positions")
-    parser.add_argument(
-        "--allow-heldout-suite", action="store_true",
-        help="allow libero_90 (held out: such a set must never be used for training or tuning)",
-    )  # fmt: skip
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
 
 
 def _validate(args: argparse.Namespace) -> ShiftConfig:
-    for suite in args.suites:
-        check_suite(suite, args.allow_heldout_suite)
-    if len(set(args.suites)) != len(args.suites):
-        raise R2CError("each suite may be given only once in --suites.")
-    height, width = args.size
-    if not (16 <= height <= 1024 and 16 <= width <= 1024):
-        raise R2CError(f"--size {height} {width} is out of range; use 16..1024 pixels per side.")
+    height, width = check_size(args.size)
     if args.scenes < 1 or args.positions < 1:
         raise R2CError("--scenes and --positions must be at least 1.")
     if args.arm_steps < 0:
@@ -387,15 +373,8 @@ def _validate(args: argparse.Namespace) -> ShiftConfig:
     bad = [d for d in args.displacements if not 0.0 <= d <= 2.0]
     if bad:
         raise R2CError(f"displacement {bad[0]} m is out of range; use 0.0 to 2.0 m.")
-    out = args.out.expanduser().absolute()
-    if out.exists():
-        raise R2CError(f"output folder {out} already exists; choose a new --out or remove it first.")
-    tasks = None if args.tasks is None else parse_index_list(args.tasks, "task index")
-    states = parse_index_list(args.init_states, "initial state")
-    if max(states) >= 50:
-        raise R2CError(f"initial state {max(states)} is out of range; LIBERO tasks have initial states 0..49.")
-    counts = {suite: num_tasks(suite, args.allow_heldout_suite) for suite in args.suites}
-    plan = plan_episodes(args.suites, tasks, states, args.scenes, args.seed, counts)
+    out = new_output_dir(args.out)
+    plan = plan_from_args(args, args.scenes)
     return ShiftConfig(
         out=out,
         plan=tuple(plan),
