@@ -6,8 +6,7 @@ The public names are loaded lazily, so ``import r2c`` stays cheap and the torch-
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from r2c.lazy import lazy_getattr
 
 __version__ = "0.1.0"
 
@@ -23,8 +22,4 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = ["__version__", *_EXPORTS]
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'r2c' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

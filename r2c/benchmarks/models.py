@@ -55,6 +55,13 @@ def measure(presets: Sequence[str], size: int, runs: int) -> dict[str, dict[str,
     return results
 
 
+def check_presets(names: Sequence[str]) -> None:
+    """Refuse preset names that ``r2c.model.PRESETS`` does not hold, listing the valid ones."""
+    unknown = [p for p in names if p not in PRESETS]
+    if unknown:
+        raise R2CError(f"unknown preset(s) {', '.join(unknown)}; choose from: {', '.join(PRESETS)}.")
+
+
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="r2c bench models", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -64,9 +71,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
-    unknown = [p for p in args.presets if p not in PRESETS]
-    if unknown:
-        raise R2CError(f"unknown preset(s) {', '.join(unknown)}; choose from: {', '.join(PRESETS)}.")
+    check_presets(args.presets)
     if args.size < 16 or args.runs < 1:
         raise R2CError("--size must be at least 16 and --runs at least 1.")
     if args.threads:

@@ -23,9 +23,10 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from r2c.atomic import atomic_write_json
+from r2c.benchmarks.models import check_presets
 from r2c.errors import R2CError
 from r2c.losses import R2CLoss
-from r2c.model import PRESETS, build_nafnet
+from r2c.model import build_nafnet
 
 DEFAULT_PRESETS = ("r2c-tiny", "r2c-lite", "r2c-small")
 
@@ -145,9 +146,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
-    unknown = [p for p in args.presets if p not in PRESETS]
-    if unknown:
-        raise R2CError(f"unknown preset(s) {', '.join(unknown)}; choose from: {', '.join(PRESETS)}.")
+    check_presets(args.presets)
     if args.crop < 16 or args.batch < 1 or args.steps < 1 or args.warmup < 0 or args.repeats < 1:
         raise R2CError("--crop must be >= 16, --batch, --steps and --repeats >= 1 and --warmup >= 0.")
     if args.threads:

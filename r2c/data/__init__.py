@@ -5,8 +5,7 @@
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from r2c.lazy import lazy_getattr
 
 _EXPORTS: dict[str, str] = {
     "PairStore": "r2c.data.pair_store",
@@ -16,8 +15,4 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'r2c.data' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)

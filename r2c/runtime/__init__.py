@@ -5,8 +5,7 @@ Names are loaded lazily from their modules (one job each).
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from r2c.lazy import lazy_getattr
 
 # Imported eagerly: the function shares its name with its module, and importing the submodule rebinds the
 # package attribute ``reproject`` to the module; binding the function here afterwards keeps it the function.
@@ -32,8 +31,4 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'r2c.runtime' has no attribute {name!r}")
+__getattr__ = lazy_getattr(__name__, _EXPORTS)
