@@ -60,9 +60,14 @@ def test_layer_norm_matches_official_maths() -> None:
     torch.testing.assert_close(norm(x.to(memory_format=torch.channels_last)), norm(x))
 
 
+# A width-8, 2-level network on 2x2 pixel-unshuffled input: r2c-fast's structure at test size.
+TINY_UNSHUFFLED = {"preset": "r2c-tiny", "pixel_unshuffle": 2}
+
+
+@pytest.mark.parametrize("net", ["r2c-tiny", TINY_UNSHUFFLED])
 @pytest.mark.parametrize("size", [(16, 16), (17, 30), (5, 3)])
-def test_any_input_size_and_identity_at_init(size: tuple[int, int]) -> None:
-    model = build_nafnet("r2c-tiny").eval()
+def test_any_input_size_and_identity_at_init(size: tuple[int, int], net: object) -> None:
+    model = build_nafnet(net).eval()
     x = torch.rand(2, 3, *size)
     with torch.no_grad():
         y = model(x)
@@ -84,6 +89,23 @@ def test_gradients_reach_every_parameter() -> None:
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.parameters())
 
 
+def test_pixel_unshuffle_runs_the_levels_at_half_resolution() -> None:
+    model = build_nafnet(TINY_UNSHUFFLED).eval()
+    assert model.padder_size == 8 and model.intro.weight.shape[1] == 12 and model.ending.weight.shape[0] == 12
+    seen: list[tuple[int, ...]] = []
+    model.intro.register_forward_hook(lambda _m, _i, out: seen.append(tuple(out.shape)))
+    with torch.no_grad():
+        model(torch.rand(1, 3, 32, 48))
+    assert seen == [(1, 8, 16, 24)]
+    # Same parameter names as the official layout; only intro/ending change their channel counts.
+    plain = build_nafnet("r2c-tiny")
+    assert list(model.state_dict()) == list(plain.state_dict())
+    fast = PRESETS["r2c-fast"]
+    assert fast.pixel_unshuffle == 2 and NAFNet(**fast.to_dict()).padder_size == 16
+    with pytest.raises(R2CError, match="sizes must be positive"):
+        NAFNetConfig(pixel_unshuffle=0)
+
+
 def test_presets_and_config_round_trip() -> None:
     assert set(PRESETS) >= {"sidd-w32", "sidd-w64", "gopro-w32", "gopro-w64", "r2c-lite", "r2c-tiny"}
     cfg = resolve_config({"preset": "r2c-lite", "width": 24})
@@ -92,6 +114,9 @@ def test_presets_and_config_round_trip() -> None:
     model = NAFNet(**cfg.to_dict())
     assert model.config == cfg and model.padder_size == 8
     assert NAFNet.from_preset("gopro-w32").config == PRESETS["gopro-w32"]
+    # A full architecture without a preset may leave out the optional fields.
+    spelled = {"width": 8, "enc_blocks": [0, 1], "middle_blocks": 1, "dec_blocks": [0, 1]}
+    assert resolve_config(spelled) == NAFNetConfig(8, (0, 1), 1, (0, 1), img_channel=3, pixel_unshuffle=1)
     with pytest.raises(R2CError, match="unknown NAFNet preset"):
         resolve_config("nope")
     with pytest.raises(R2CError, match="unknown NAFNet option"):
@@ -100,10 +125,11 @@ def test_presets_and_config_round_trip() -> None:
         NAFNet(width=8, enc_blocks=(1, 1), dec_blocks=(1,))
 
 
-def test_onnx_export_uses_layer_normalization() -> None:
+@pytest.mark.parametrize("net", ["r2c-tiny", TINY_UNSHUFFLED])
+def test_onnx_export_uses_layer_normalization(net: object) -> None:
     onnx = pytest.importorskip("onnx")
     ort = pytest.importorskip("onnxruntime")
-    model = build_nafnet("r2c-tiny").eval()
+    model = build_nafnet(net).eval()
     for block in model.modules():
         if hasattr(block, "beta"):
             torch.nn.init.constant_(block.beta, 0.5)

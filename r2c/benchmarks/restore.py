@@ -5,8 +5,8 @@ Each preset is built with random weights (latency does not depend on them), expo
 uint8 images through ``Restorer.restore`` (including the uint8 <-> float conversions), next to
 ``torch.no_grad()`` eager PyTorch on the same float tensor. Threads: ``--threads`` for both (default 2).
 
-    r2c bench restore [--presets r2c-tiny r2c-lite r2c-small] [--sizes 224 256] [--repeats 20] [--onnx FILE]
-                      [--threads N] [--json FILE]
+    r2c bench restore [--presets r2c-tiny r2c-fast r2c-fast-l r2c-lite r2c-small] [--sizes 224 256]
+                      [--repeats 20] [--onnx FILE] [--threads N] [--json FILE]
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ def bench_file(path: Path, sizes: Sequence[int], repeats: int, threads: int) -> 
 
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="r2c bench restore", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--presets", nargs="+", default=["r2c-tiny", "r2c-lite", "r2c-small"])
+    parser.add_argument("--presets", nargs="+", default=["r2c-tiny", "r2c-fast", "r2c-fast-l", "r2c-lite", "r2c-small"])
     parser.add_argument("--sizes", nargs="+", type=int, default=[224, 256], help="square sizes in pixels")
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2, help="ORT intra-op and torch threads (default 2)")

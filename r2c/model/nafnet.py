@@ -9,6 +9,11 @@ Two deliberate differences from the official code, neither of which changes the 
   exports to the ONNX opset-17 ``LayerNormalization`` op instead of a decomposed ReduceMean/Pow/Sqrt graph.
 - The blocks run at any input size: the input is zero-padded on the bottom/right to a multiple of 2**levels and
   the output is cropped back, as the official ``check_image_size`` does.
+
+One addition, off (1) in the published configurations: ``pixel_unshuffle`` s > 1 folds each s x s patch into
+channels before ``intro`` and unfolds after ``ending`` (a lossless space-to-depth), so every level runs at 1/s of
+the resolution. On a CPU the full-resolution levels are memory-bound (LayerNorm, gates and layout copies over
+large activations), so s = 2 makes a 224x224 frame ~3.5x faster at the same parameter count.
 """
 
 from __future__ import annotations
@@ -95,6 +100,8 @@ class NAFNetConfig:
     width: channels after ``intro`` (doubles at each encoder level).
     enc_blocks / dec_blocks: NAFBlocks per encoder / decoder level (same length = number of levels L; the input is
     padded to a multiple of 2**L). middle_blocks: blocks at 1/2**L resolution. img_channel: 3 for RGB.
+    pixel_unshuffle: space-to-depth factor s; the network runs on (s*s*img_channel)-channel images at 1/s of the
+    resolution and the input is padded to a multiple of s * 2**L. 1 = the official architecture.
     """
 
     width: int = 16
@@ -102,6 +109,7 @@ class NAFNetConfig:
     middle_blocks: int = 2
     dec_blocks: tuple[int, ...] = (1, 1, 1)
     img_channel: int = 3
+    pixel_unshuffle: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "enc_blocks", tuple(int(b) for b in self.enc_blocks))
@@ -112,7 +120,7 @@ class NAFNetConfig:
                 f"and dec_blocks={list(self.dec_blocks)}."
             )
         blocks = (*self.enc_blocks, *self.dec_blocks, self.middle_blocks)
-        if self.width < 1 or self.img_channel < 1 or any(b < 0 for b in blocks):
+        if self.width < 1 or self.img_channel < 1 or self.pixel_unshuffle < 1 or any(b < 0 for b in blocks):
             raise R2CError(f"invalid NAFNet configuration {self.to_dict()}: sizes must be positive.")
 
     def to_dict(self) -> dict[str, Any]:
@@ -132,6 +140,10 @@ class NAFNetConfig:
 # - r2c-small: the SIDD layout at width 16 ([2,2,4,8]/12/[2,2,2,2], 7.3 M): a step up in capacity for a GPU-trained
 #   R2C that still runs at ~130-230 ms on a CPU.
 # - r2c-tiny: 2 levels, width 8; a few thousand parameters, for smoke tests and CI only (not a useful restorer).
+# - r2c-fast: r2c-lite's layout on 2x2 pixel-unshuffled input (0.44 M). Same parameters, levels at half resolution:
+#   ~15-20 ms per 224x224 frame on the 2-core CPU against ~65-80 ms for r2c-lite (``r2c bench restore``).
+# - r2c-fast-l: r2c-fast with a fourth level (blocks (1,1,2,2)/2/(1,1,1,1), 1.76 M): more context and capacity
+#   at about the same CPU cost, because the added level runs at 1/32 of the input resolution.
 PRESETS: dict[str, NAFNetConfig] = {
     "sidd-w32": NAFNetConfig(32, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
     "sidd-w64": NAFNetConfig(64, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
@@ -140,6 +152,8 @@ PRESETS: dict[str, NAFNetConfig] = {
     "r2c-small": NAFNetConfig(16, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
     "r2c-lite": NAFNetConfig(16, (1, 1, 2), 2, (1, 1, 1)),
     "r2c-tiny": NAFNetConfig(8, (1, 1), 1, (1, 1)),
+    "r2c-fast": NAFNetConfig(16, (1, 1, 2), 2, (1, 1, 1), pixel_unshuffle=2),
+    "r2c-fast-l": NAFNetConfig(16, (1, 1, 2, 2), 2, (1, 1, 1, 1), pixel_unshuffle=2),
 }
 DEFAULT_PRESET = "r2c-lite"
 
@@ -158,11 +172,16 @@ class NAFNet(nn.Module):
         middle_blocks: int = 2,
         dec_blocks: Sequence[int] = (1, 1, 1),
         img_channel: int = 3,
+        pixel_unshuffle: int = 1,
     ) -> None:
         super().__init__()
-        self.config = NAFNetConfig(width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel)
-        self.intro = nn.Conv2d(img_channel, width, 3, padding=1, bias=True)
-        self.ending = nn.Conv2d(width, img_channel, 3, padding=1, bias=True)
+        self.config = NAFNetConfig(
+            width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel, int(pixel_unshuffle)
+        )
+        self.unshuffle = self.config.pixel_unshuffle
+        inner_channels = img_channel * self.unshuffle**2
+        self.intro = nn.Conv2d(inner_channels, width, 3, padding=1, bias=True)
+        self.ending = nn.Conv2d(width, inner_channels, 3, padding=1, bias=True)
         self.encoders = nn.ModuleList()
         self.decoders = nn.ModuleList()
         self.ups = nn.ModuleList()
@@ -177,7 +196,7 @@ class NAFNet(nn.Module):
             self.ups.append(nn.Sequential(nn.Conv2d(chan, chan * 2, 1, bias=False), nn.PixelShuffle(2)))
             chan //= 2
             self.decoders.append(nn.Sequential(*[NAFBlock(chan) for _ in range(num)]))
-        self.padder_size = 2 ** len(self.encoders)
+        self.padder_size = self.unshuffle * 2 ** len(self.encoders)
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> NAFNet:
@@ -187,6 +206,8 @@ class NAFNet(nn.Module):
     def forward(self, inp: torch.Tensor) -> torch.Tensor:
         h, w = inp.shape[-2:]
         x_in = self._pad(inp)
+        if self.unshuffle > 1:
+            x_in = F.pixel_unshuffle(x_in, self.unshuffle)
         x = self.intro(x_in)
         skips = []
         for encoder, down in zip(self.encoders, self.downs, strict=True):
@@ -197,6 +218,8 @@ class NAFNet(nn.Module):
         for decoder, up, skip in zip(self.decoders, self.ups, reversed(skips), strict=True):
             x = decoder(up(x) + skip)
         x = self.ending(x) + x_in
+        if self.unshuffle > 1:
+            x = F.pixel_shuffle(x, self.unshuffle)
         return x[:, :, :h, :w]
 
     def _pad(self, x: torch.Tensor) -> torch.Tensor:
@@ -232,7 +255,7 @@ def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides
     if unknown:
         raise R2CError(f"unknown NAFNet option(s) {', '.join(unknown)}; valid: preset, {', '.join(sorted(valid))}.")
     merged = {**base, **extra}
-    missing = sorted(valid - set(merged) - {"img_channel"})
+    missing = sorted(valid - set(merged) - {"img_channel", "pixel_unshuffle"})
     if missing:
         raise R2CError(f"NAFNet configuration without a preset needs {', '.join(missing)}.")
     return NAFNetConfig(**merged)
