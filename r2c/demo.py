@@ -5,8 +5,8 @@ Stages (each one is the public command a user would run, called in-process):
 1. ``r2c build-pairs`` on ``datasets/examples/libero-mini`` -> ``datasets/examples-pairs``
 2. ``r2c train recipes/smoke.yaml`` -> ``checkpoints/demo-smoke`` (validation figures and a grid image)
 3. ``r2c export onnx`` of the run's ``last.ckpt`` -> ``export/demo-smoke.onnx``
-4. ``r2c eval datasets/examples/shifts-mini`` with the fresh model and with the shipped
-   ``export/r2c-lite-libero.onnx`` -> tables and plots under ``outputs/demo/``
+4. ``r2c eval datasets/examples/shifts-mini`` with the fresh model and with the shipped models
+   ``export/r2c-lite-libero.onnx`` and ``export/r2c-fast-libero.onnx`` -> tables and plots under ``outputs/demo/``
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from r2c.cli import COMMANDS, dispatch
 from r2c.errors import R2CError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SHIPPED_MODEL = REPO_ROOT / "export" / "r2c-lite-libero.onnx"
+# The shipped models: r2c-lite (the quality reference) and r2c-fast (the CPU real-time preset).
+SHIPPED_MODELS = tuple(REPO_ROOT / "export" / f"{name}.onnx" for name in ("r2c-lite-libero", "r2c-fast-libero"))
 
 
 def _run(argv: list[str]) -> None:
@@ -84,8 +85,7 @@ def main(argv: Sequence[str]) -> int:
         lambda: _run(["export", "onnx", str(_find_last_checkpoint(args.run_dir)), "--out", str(args.onnx)]),
     )
     models = [("demo-smoke", args.onnx)]
-    if SHIPPED_MODEL.is_file():
-        models.append(("r2c-lite-libero", SHIPPED_MODEL))
+    models += [(path.stem, path) for path in SHIPPED_MODELS if path.is_file()]
     for name, model in models:
         stage(f"eval {name}", lambda m=model, n=name: _run(["eval", str(args.shifts), "--model", str(m),
                                                             "--out", str(args.out / f"eval-{n}")]))

@@ -6,6 +6,7 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from r2c.cli import main
 from r2c.evaluation.evaluate import displacement_bin, telea
@@ -65,8 +66,9 @@ def test_telea_fills_only_missing_pixels_and_bins() -> None:
     assert displacement_bin(0.323905) == 0.3 and displacement_bin(0.96279) == 1.0
 
 
-def test_shipped_model_keeps_unshifted_views_and_fills_holes(tmp_path: Path) -> None:
-    model = SHIFTS.parents[1].parent / "export" / "r2c-lite-libero.onnx"
+@pytest.mark.parametrize("name", ["r2c-lite-libero", "r2c-fast-libero"])
+def test_shipped_model_keeps_unshifted_views_and_fills_holes(tmp_path: Path, name: str) -> None:
+    model = SHIFTS.parents[1].parent / "export" / f"{name}.onnx"
     out = tmp_path / "eval"
     code = main(["eval", str(SHIFTS), "--model", str(model), "--family", "shift", "--displacements", "0.0", "0.1",
                  "--out", str(out)])

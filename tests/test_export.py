@@ -50,6 +50,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = root / "last.ckpt"
     trainer.save_checkpoint(path)
     (root / "config.yaml").write_text("name: export-test\nmodel:\n  net: r2c-tiny\n")
+    (root / "val_metrics.json").write_text(json.dumps({"step": 7, "psnr": 30.0}))
     return path
 
 
@@ -72,6 +73,9 @@ def test_export_writes_a_checked_model_with_metadata(exported: Path) -> None:
     assert meta["padding_multiple"] == 4 and meta["pads_internally"] is True
     assert meta["recipe"]["name"] == "export-test"
     assert meta["training"]["global_step"] == 1
+    # The run's latest validation was another step than these weights: it is not reported as theirs.
+    assert meta["training"]["val_metrics"] is None
+    assert meta["training"]["run_last_val_metrics"] == {"step": 7, "psnr": 30.0}
     assert meta["training"]["hparams"]["net"]["preset"] == "r2c-tiny"
     assert all(err <= 1e-3 for err in meta["checks"]["fp32_max_abs_error"].values())
     assert set(meta["checks"]["fp32_max_abs_error"]) == {"1x3x250x318", "2x3x224x224"}

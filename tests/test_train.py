@@ -105,6 +105,18 @@ def train(args: list[str]) -> int:
     return r2c_main(["train", str(SMOKE), "--log=csv", "--data.num_workers=0", *args])
 
 
+def test_last_checkpoint_follows_the_newest_validation_not_the_best(store: Path, tmp_path: Path) -> None:
+    # A learning rate of 1e-30 leaves the weights (and so val/psnr) unchanged: the score never improves after
+    # the first validation, so best.ckpt stays at step 2 while last.ckpt must move on to step 6.
+    run = tmp_path / "flat"
+    assert train([f"--data.root={store}", "--trainer.max_steps=6", "--trainer.val_check_interval=2",
+                  "--model.net=r2c-tiny", "--data.crop_size=32", "--data.batch_size=3", "--model.lr=1e-30",
+                  "--model.lr_min=1e-30", f"--trainer.default_root_dir={run}"]) == 0
+    assert torch.load(run / "best.ckpt", weights_only=False)["global_step"] == 2
+    assert torch.load(run / "last.ckpt", weights_only=False)["global_step"] == 6
+    assert not list(run.glob(".*.tmp"))
+
+
 def test_smoke_run_outputs_checkpoints_resume_and_determinism(store: Path, tmp_path: Path) -> None:
     from r2c.model import NAFNet, build_nafnet
     from r2c.train import R2CModule
@@ -205,7 +217,7 @@ def test_wandb_is_offline_unless_logged_in(tmp_path: Path, monkeypatch: pytest.M
     assert make_loggers("none", tmp_path, "run", "r2c") is False
 
 
-@pytest.mark.parametrize("recipe", ["smoke.yaml", "lite.yaml", "r2c.yaml"])
+@pytest.mark.parametrize("recipe", ["smoke.yaml", "lite.yaml", "fast.yaml", "r2c.yaml"])
 def test_bundled_recipes_parse(recipe: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from r2c.train.cli import R2CLightningCLI
 

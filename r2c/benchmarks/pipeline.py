@@ -2,9 +2,9 @@
 
 A synthetic RGB-D scene (see ``r2c bench reproject``) is seen by a shifted camera and restored into the
 training view with ``RestorePipeline.step``; the stage latencies come from the step's own timers.
-Target for r2c-lite: re-render + restore at 224x224 under 30 ms median on a 2-core CPU.
+Target for the lightweight preset (r2c-fast): re-render + restore at 224x224 under 30 ms median on a 2-core CPU.
 
-    r2c bench pipeline [--onnx FILE | --preset r2c-lite] [--size 224] [--repeats 50] [--threads 2] [--json FILE]
+    r2c bench pipeline [--onnx FILE | --preset r2c-fast] [--size 224] [--repeats 50] [--threads 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -62,8 +62,8 @@ def run(onnx: Path, size: int, repeats: int, threads: int, pose: str) -> dict[st
 
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="r2c bench pipeline", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--onnx", type=Path, help="exported model (default: r2c-lite with random weights)")
-    parser.add_argument("--preset", default="r2c-lite", help="preset to export when --onnx is not given")
+    parser.add_argument("--onnx", type=Path, help="exported model (default: --preset with random weights)")
+    parser.add_argument("--preset", default="r2c-fast", help="preset to export when --onnx is not given")
     parser.add_argument("--size", type=int, default=224, help="square view size in pixels (default 224)")
     parser.add_argument("--pose", choices=sorted(POSES), default="shift")
     parser.add_argument("--repeats", type=int, default=50)

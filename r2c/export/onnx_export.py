@@ -71,6 +71,27 @@ def _read_json(path: Path) -> dict[str, Any] | None:
         return None
 
 
+def _validation(raw: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """The validation figures of these weights, never those of another step of the same run.
+
+    ``val_metrics.json`` holds the run's latest validation; ``best.ckpt`` is often an earlier step, so the file
+    is kept under ``val_metrics`` only when its step is the checkpoint's, else under ``run_last_val_metrics``.
+    ``val_psnr`` is the score ModelCheckpoint recorded for this checkpoint (dB, None if it did not run).
+    """
+    latest = _read_json(run_dir / "val_metrics.json")
+    same_step = latest is not None and latest.get("step") == raw.get("global_step")
+    score = None
+    for name, state in (raw.get("callbacks") or {}).items():
+        if "ModelCheckpoint" in str(name) and isinstance(state, dict) and state.get("monitor") == "val/psnr":
+            value = state.get("current_score")
+            score = None if value is None else float(value)
+    return {
+        "val_psnr": _json_safe(score),
+        "val_metrics": latest if same_step else None,
+        "run_last_val_metrics": None if same_step else latest,
+    }
+
+
 def _provenance(raw: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
     """Recipe, training state and training data provenance, from the checkpoint and the files next to it."""
     hparams = _json_safe(dict(raw.get("hyper_parameters") or {}))
@@ -102,7 +123,7 @@ def _provenance(raw: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
             "epoch": raw.get("epoch"),
             "lightning_version": raw.get("pytorch-lightning_version"),
             "hparams": hparams,
-            "val_metrics": _read_json(run_dir / "val_metrics.json"),
+            **_validation(raw, run_dir),
         },
         "data": {"datamodule": data, "pair_store": store},
     }

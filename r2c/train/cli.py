@@ -34,6 +34,7 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from r2c.data.datamodule import R2CDataModule
 from r2c.errors import R2CError
+from r2c.train.last_checkpoint import SaveLastCheckpoint, save_checkpoint
 from r2c.train.module import VAL_GRID_FILE, VAL_METRICS_FILE, R2CModule
 
 USAGE = (
@@ -108,14 +109,15 @@ class R2CLightningCLI(LightningCLI):
         if cfg.trainer.logger is None:
             kwargs["logger"] = make_loggers(cfg.log, root, cfg.name, cfg.wandb_project)
         self.checkpoint = ModelCheckpoint(
-            dirpath=root, filename="best", monitor=MONITOR, mode="max", save_top_k=1, save_last=True,
+            dirpath=root, filename="best", monitor=MONITOR, mode="max", save_top_k=1, save_last=False,
             auto_insert_metric_name=False,
         )
         # As LightningCLI.instantiate_trainer, plus our callbacks at construction time (so Lightning adds no
         # default ModelCheckpoint of its own).
         callbacks = [self._get(self.config_init, c) for c in self._parser(self.subcommand).callback_keys]
         config = {**self._get(self.config_init, "trainer", default={}), **kwargs}
-        return self._instantiate_trainer(config, [*callbacks, self.checkpoint, *self._extra_callbacks])
+        ours = [self.checkpoint, SaveLastCheckpoint(root)]
+        return self._instantiate_trainer(config, [*callbacks, *ours, *self._extra_callbacks])
 
 
 def wandb_logged_in() -> bool:
@@ -201,7 +203,7 @@ def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[s
     if model.last_val_step != trainer.global_step:
         # The run did not end on a validation step: validate the final weights and keep them as last.ckpt.
         trainer.validate(model, datamodule=data, verbose=False)
-        trainer.save_checkpoint(root / "last.ckpt")
+        save_checkpoint(trainer, root / "last.ckpt")
         _maybe_update_best(cli.checkpoint, trainer, model, root)
     metrics = {"step": model.last_val_step, **(model.last_val_metrics or {})}
     if trainer.is_global_zero:
@@ -213,7 +215,7 @@ def _maybe_update_best(ckpt: ModelCheckpoint, trainer: Trainer, model: R2CModule
     psnr = (model.last_val_metrics or {}).get("psnr")
     best = ckpt.best_model_score
     if psnr is not None and (best is None or psnr > float(best) or not (root / "best.ckpt").is_file()):
-        trainer.save_checkpoint(root / "best.ckpt")
+        save_checkpoint(trainer, root / "best.ckpt")
 
 
 def _fmt(value: float | None, unit: str = "") -> str:
