@@ -134,14 +134,15 @@ class NAFNetConfig:
 # Named configurations. The four published ones are the NAFNet paper's SIDD (denoising) and GoPro (deblurring)
 # models; the r2c-* ones are this project's lightweight models for CPU and embedded use, where R2C runs once per
 # control step next to the VLA:
-# - r2c-lite: 3 levels, width 16, blocks (1,1,2)/2/(1,1,1), 0.44 M parameters. ~50-60 ms per 256x256 frame on a
-#   2-core CPU (FACTS.md), so it fits a control loop beside the policy, and it trains usefully on a CPU in an hour.
-#   The default and the shipped model (export/r2c-lite-libero.onnx).
+# - r2c-lite: 3 levels, width 16, blocks (1,1,2)/2/(1,1,1), 0.44 M parameters, all at full resolution. ~50-60 ms
+#   per 224x224 frame on a 2-core CPU; trains usefully on a CPU in an hour. The default preset of a recipe that
+#   names none (export/r2c-lite-libero.onnx).
 # - r2c-small: the SIDD layout at width 16 ([2,2,4,8]/12/[2,2,2,2], 7.3 M): a step up in capacity for a GPU-trained
 #   R2C that still runs at ~130-230 ms on a CPU.
 # - r2c-tiny: 2 levels, width 8; a few thousand parameters, for smoke tests and CI only (not a useful restorer).
 # - r2c-fast: r2c-lite's layout on 2x2 pixel-unshuffled input (0.44 M). Same parameters, levels at half resolution:
-#   ~15-20 ms per 224x224 frame on the 2-core CPU against ~65-80 ms for r2c-lite (``r2c bench restore``).
+#   ~15 ms per 224x224 frame on the 2-core CPU against ~50-60 ms for r2c-lite (``r2c bench restore``). The
+#   real-time model the runtime ships (export/r2c-fast-libero.onnx).
 # - r2c-fast-l: r2c-fast with a fourth level (blocks (1,1,2,2)/2/(1,1,1,1), 1.76 M): more context and capacity
 #   at about the same CPU cost, because the added level runs at 1/32 of the input resolution.
 PRESETS: dict[str, NAFNetConfig] = {
