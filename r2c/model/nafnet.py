@@ -13,7 +13,7 @@ Two deliberate differences from the official code, neither of which changes the 
 One addition, off (1) in the published configurations: ``pixel_unshuffle`` s > 1 folds each s x s patch into
 channels before ``intro`` and unfolds after ``ending`` (a lossless space-to-depth), so every level runs at 1/s of
 the resolution. On a CPU the full-resolution levels are memory-bound (LayerNorm, gates and layout copies over
-large activations), so s = 2 makes a 224x224 frame ~3.5x faster at the same parameter count.
+large activations), so s = 2 makes a 224x224 frame ~4x faster at the same parameter count.
 """
 
 from __future__ import annotations
