@@ -319,6 +319,21 @@ def test_mix_records_the_degradation_of_each_pair(with_depth, tmp_path, capsys):
     assert store_files(again) == store_files(out)
 
 
+def test_auto_degradation_follows_the_dataset(with_depth, small_store, tmp_path, capsys):
+    # The default: mix pairs where the camera has depth and intrinsics, the depth-free appendix pairs elsewhere.
+    out = tmp_path / "auto"
+    code, printed, _ = run_cli(["--root", str(with_depth), "--out", str(out), "--size", "96", "96"], capsys)
+    assert code == 0 and "--degradation auto -> mix" in printed
+    assert json.loads((out / "build.json").read_text())["degradation"] == "mix"
+    assert {m["degradation"] for m in PairStore(out).metas} == {"appendix", "geometric"}
+    # The same bytes as asking for mix by name; and without depth, auto is appendix.
+    named = tmp_path / "named"
+    assert run_cli(["--root", str(with_depth), "--out", str(named), "--size", "96", "96", "--degradation", "mix"],
+                   capsys)[0] == 0
+    assert store_files(named) == store_files(out)
+    assert json.loads((small_store / "build.json").read_text())["degradation"] == "appendix"
+
+
 def test_geometric_needs_depth_and_intrinsics(small, tmp_path, capsys):
     code, _, err = run_cli(["--root", str(small), "--out", str(tmp_path / "g"), "--degradation", "geometric"], capsys)
     line = _one_clear_line(err)

@@ -21,7 +21,7 @@ import json
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +43,9 @@ BUILD_FILE = "build.json"
 SKIPPED_FILE = "skipped.json"
 PREVIEW_FILE = "preview.png"
 SKIP_DIR = "skips"  # one marker per skipped episode, so machines of a job array can merge their skips
-DEGRADATIONS = ("appendix", "geometric", "mix")
+# "auto" resolves to "mix" where the camera has depth and intrinsics and to "appendix" elsewhere: on our
+# development shift set r2c-fast trained on appendix pairs alone lost to Telea by 1.9 dB, on mix pairs it won.
+DEGRADATIONS = ("auto", "appendix", "geometric", "mix")
 
 
 @dataclass(frozen=True)
@@ -64,7 +66,7 @@ class BuildConfig:
     on_error: str = "fail"
     num_shards: int = 1
     shard_index: int = 0
-    degradation: str = "appendix"
+    degradation: str = "auto"
     appendix: AppendixConfig = field(default_factory=AppendixConfig)
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     mix_geometric_share: float = 0.5  # with degradation="mix": probability that a pair is geometric
@@ -203,19 +205,24 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         pool_context(start=True)
     source = open_source(config.repo_id, config.root)
     camera = source.resolve_camera(config.camera)
+    depth_key, k_key = source.depth_for(camera.key), source.intrinsics_for(camera.key)
+    if config.degradation == "auto":
+        # Resolved before the store's identity is written, so a store records what it holds.
+        config = replace(config, degradation="mix" if depth_key and k_key else "appendix")
+        if config.progress:
+            why = "has" if config.degradation == "mix" else "lacks"
+            print(f"build-pairs: --degradation auto -> {config.degradation} ({camera.key} {why} depth and intrinsics)")
     geometric = config.degradation != "appendix"
-    if geometric:
-        depth_key, k_key = source.depth_for(camera.key), source.intrinsics_for(camera.key)
-        if depth_key is None or k_key is None:
-            name = camera.key.rsplit(".", 1)[-1]
-            lacking = {(True, False): "depth", (False, True): "intrinsics"}.get(
-                (depth_key is None, k_key is None), "depth and intrinsics"
-            )
-            raise R2CError(
-                f"--degradation {config.degradation} needs a depth feature and per-frame intrinsics "
-                f"(observation.camera.{name}.intrinsics) for camera {camera.key}, and this dataset has no "
-                f"{lacking} for it; use --degradation appendix."
-            )
+    if geometric and (depth_key is None or k_key is None):
+        name = camera.key.rsplit(".", 1)[-1]
+        lacking = {(True, False): "depth", (False, True): "intrinsics"}.get(
+            (depth_key is None, k_key is None), "depth and intrinsics"
+        )
+        raise R2CError(
+            f"--degradation {config.degradation} needs a depth feature and per-frame intrinsics "
+            f"(observation.camera.{name}.intrinsics) for camera {camera.key}, and this dataset has no "
+            f"{lacking} for it; use --degradation appendix."
+        )
     size = (int(config.size[0]), int(config.size[1])) if config.size else None
     provenance = source.provenance(camera.key)
     identity = _identity(config, provenance)

@@ -49,9 +49,10 @@ def _parser() -> argparse.ArgumentParser:
     deg.add_argument(
         "--degradation",
         choices=DEGRADATIONS,
-        default="appendix",
+        default="auto",
         help="appendix: depth-free warp + gaps + clusters; geometric: double reprojection through a virtual "
-        "camera (needs depth and intrinsics); mix: a per-pair choice between the two (default appendix)",
+        "camera (needs depth and intrinsics); mix: a per-pair choice between the two; auto (default): mix where "
+        "the camera has depth and intrinsics, else appendix",
     )
     deg.add_argument("--seed", type=int, default=0, help="seed of the split and of every pair's degradation")
     out = parser.add_argument_group("output")
