@@ -179,8 +179,7 @@ class NAFNet(nn.Module):
         self.config = NAFNetConfig(
             width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel, int(pixel_unshuffle)
         )
-        self.unshuffle = self.config.pixel_unshuffle
-        inner_channels = img_channel * self.unshuffle**2
+        inner_channels = img_channel * self.config.pixel_unshuffle**2
         self.intro = nn.Conv2d(inner_channels, width, 3, padding=1, bias=True)
         self.ending = nn.Conv2d(width, inner_channels, 3, padding=1, bias=True)
         self.encoders = nn.ModuleList()
@@ -197,7 +196,7 @@ class NAFNet(nn.Module):
             self.ups.append(nn.Sequential(nn.Conv2d(chan, chan * 2, 1, bias=False), nn.PixelShuffle(2)))
             chan //= 2
             self.decoders.append(nn.Sequential(*[NAFBlock(chan) for _ in range(num)]))
-        self.padder_size = self.unshuffle * 2 ** len(self.encoders)
+        self.padder_size = self.config.pixel_unshuffle * 2 ** len(self.encoders)
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> NAFNet:
@@ -207,8 +206,9 @@ class NAFNet(nn.Module):
     def forward(self, inp: torch.Tensor) -> torch.Tensor:
         h, w = inp.shape[-2:]
         x_in = self._pad(inp)
-        if self.unshuffle > 1:
-            x_in = F.pixel_unshuffle(x_in, self.unshuffle)
+        s = self.config.pixel_unshuffle
+        if s > 1:
+            x_in = F.pixel_unshuffle(x_in, s)
         x = self.intro(x_in)
         skips = []
         for encoder, down in zip(self.encoders, self.downs, strict=True):
@@ -219,8 +219,8 @@ class NAFNet(nn.Module):
         for decoder, up, skip in zip(self.decoders, self.ups, reversed(skips), strict=True):
             x = decoder(up(x) + skip)
         x = self.ending(x) + x_in
-        if self.unshuffle > 1:
-            x = F.pixel_shuffle(x, self.unshuffle)
+        if s > 1:
+            x = F.pixel_shuffle(x, s)
         return x[:, :, :h, :w]
 
     def _pad(self, x: torch.Tensor) -> torch.Tensor:
