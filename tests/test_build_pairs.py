@@ -338,3 +338,62 @@ def test_geometric_needs_depth_and_intrinsics(small, tmp_path, capsys):
     code, _, err = run_cli(["--root", str(small), "--out", str(tmp_path / "g"), "--degradation", "geometric"], capsys)
     line = _one_clear_line(err)
     assert code == 2 and "needs a depth feature" in line and "--degradation appendix" in line
+
+
+def _warnings(err: str) -> list[str]:
+    return [ln for ln in err.splitlines() if ln.startswith("build-pairs: warning:")]
+
+
+def test_one_episode_store_warns_and_training_says_why(tmp_path, capsys):
+    from r2c.data.datamodule import R2CDataModule
+    from r2c.errors import R2CError
+
+    root = make_dataset(tmp_path / "one", FixtureSpec(episode_lengths=(4,)))
+    out = tmp_path / "o"
+    code, _, err = run_cli(["--root", str(root), "--out", str(out), "--degradation", "appendix"], capsys)
+    assert code == 0
+    lines = _warnings(err)
+    assert len(lines) == 1 and "no validation pairs" in lines[0] and "only episode went to train" in lines[0]
+    assert "--val-fraction 0.1 of 1 episode rounds to 0" in lines[0]
+    with pytest.raises(R2CError) as raised:
+        R2CDataModule(root=str(out)).check()
+    message = str(raised.value)
+    assert "no validation pairs" in message and "--val-fraction 0.1 of 1 episode rounds to 0" in message
+    assert "--val-fraction > 0" not in message and "\n" not in message
+
+
+def test_skipped_only_val_episode_warns_and_training_names_it(corrupt, tmp_path, capsys):
+    from r2c.data.build_pairs import split_episodes
+    from r2c.data.datamodule import R2CDataModule
+    from r2c.errors import R2CError
+
+    root, _ = corrupt
+    seed = next(s for s in range(100) if split_episodes([0, 1, 2], 0.1, s)[1] == "val")  # the corrupt episode
+    out = tmp_path / "o"
+    code, _, err = run_cli(["--root", str(root), "--out", str(out), "--on-error", "skip", "--seed", str(seed)], capsys)
+    assert code == 0
+    lines = _warnings(err)
+    assert len(lines) == 1 and "no validation pairs" in lines[0]
+    assert "validation episode 1 could not be read" in lines[0]
+    with pytest.raises(R2CError, match="validation episode 1 could not be read and was left out by --on-error skip"):
+        R2CDataModule(root=str(out)).check()
+
+
+def test_store_with_both_splits_does_not_warn(small, tmp_path, capsys):
+    out = tmp_path / "o"
+    code, _, err = run_cli(["--root", str(small), "--out", str(out), "--val-fraction", "0.34", "--seed", "7",
+                            "--max-frames", "2"], capsys)
+    assert code == 0 and not _warnings(err)
+
+
+def test_empty_split_reasons_from_the_manifest():
+    from r2c.data.empty_split import empty_split_reason
+
+    one = [{"name": "episode_000000", "count": 4, "episode_index": 0, "split": "val"}]
+    build = {"val_fraction": 0.7, "dataset": {"total_episodes": 1}}
+    assert empty_split_reason(one, [], build, "val") is None
+    what, _ = empty_split_reason(one, [], build, "train")
+    assert what.startswith("its only episode went to val (--val-fraction 0.7 of 1 episode rounds to 1)")
+    two = [{**one[0], "split": "train"}, {**one[0], "episode_index": 1, "split": "train"}]
+    assert empty_split_reason(two, [], {"val_fraction": 0.0}, "val") == (
+        "it was built with --val-fraction 0", "--val-fraction > 0")

@@ -73,6 +73,9 @@ def test_perceptual_loss_against_manual_features(vgg_file: Path) -> None:
     features = make_layers(cfgs["D"])[:9]
     state = torch.load(vgg_file, weights_only=True)
     features.load_state_dict({k.removeprefix("features."): v for k, v in state.items()})
+    for module in features:  # torchvision's in-place ReLUs would overwrite the kept conv1_2 map
+        if isinstance(module, torch.nn.ReLU):
+            module.inplace = False
     mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
     std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
     pred, target = torch.rand(2, 3, 16, 16, requires_grad=True), torch.rand(2, 3, 16, 16)
@@ -83,6 +86,7 @@ def test_perceptual_loss_against_manual_features(vgg_file: Path) -> None:
         return a, features[3:7](a)  # relu1_2, pool1, conv2_1, relu2_1
 
     (pa, pb), (ta, tb) = feats(pred), feats(target)
+    assert (pa < 0).any()  # conv1_2 is taken before its ReLU
     expected = 0.5 * (pa - ta).abs().mean() + 2.0 * (pb - tb).abs().mean()
     value = loss(pred, target)
     torch.testing.assert_close(value, expected, atol=1e-5, rtol=1e-5)
@@ -121,3 +125,24 @@ def test_r2c_loss_combines_terms(vgg_file: Path) -> None:
     torch.testing.assert_close(parts["col"], ColorStatLoss(0.25)(pred, target))
     no_vgg = R2CLoss(lambda_per=0.0)  # needs no VGG weights at all
     assert no_vgg.per is None and "per" not in no_vgg.parts(pred, target)
+
+
+def test_perceptual_weights_follow_their_layer_in_any_order(vgg_file: Path) -> None:
+    pred, target = torch.rand(2, 3, 16, 16), torch.rand(2, 3, 16, 16)
+    network_order = VGGPerceptualLoss(layers=("conv1_2", "conv2_2"), weights=(1.0, 0.0), weights_path=vgg_file)
+    user_order = VGGPerceptualLoss(layers=("conv2_2", "conv1_2"), weights=(0.0, 1.0), weights_path=vgg_file)
+    conv1_2_only = VGGPerceptualLoss(layers=("conv1_2",), weights=(1.0,), weights_path=vgg_file)
+    expected = conv1_2_only(pred, target)
+    assert float(expected) > 0
+    torch.testing.assert_close(network_order(pred, target), expected)
+    torch.testing.assert_close(user_order(pred, target), expected)
+    mixed = VGGPerceptualLoss(layers=("conv2_2", "relu1_1", "conv1_2"), weights=(0.3, 2.0, 0.7), weights_path=vgg_file)
+    by_layer = sum(w * VGGPerceptualLoss(layers=(name,), weights_path=vgg_file)(pred, target)
+                   for name, w in (("conv2_2", 0.3), ("relu1_1", 2.0), ("conv1_2", 0.7)))
+    torch.testing.assert_close(mixed(pred, target), by_layer)
+
+
+def test_perceptual_refuses_a_layer_listed_twice(vgg_file: Path) -> None:
+    with pytest.raises(R2CError, match="conv1_2 listed more than once") as err:
+        VGGPerceptualLoss(layers=("conv1_2", "conv2_2", "conv1_2"), weights=(1.0, 1.0, 0.5), weights_path=vgg_file)
+    assert "\n" not in str(err.value)

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import io
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
+from lightning.pytorch import Callback
 
 from r2c.cli import main as r2c_main
 from r2c.data.datamodule import R2CDataModule
@@ -250,3 +253,76 @@ def test_validation_metrics_by_hand() -> None:
     clean = R2CModule(net="r2c-tiny")
     clean._update_metrics(target, target, target, torch.zeros(2, 1, 16, 16))
     assert np.isnan(float(clean.val_mse_missing.compute()))
+
+
+class _LrRecorder(Callback):
+    """The learning rate each optimizer step uses, by global step."""
+
+    def __init__(self) -> None:
+        self.lr: dict[int, float] = {}
+
+    def on_train_batch_start(self, trainer: Any, pl_module: Any, batch: Any, batch_idx: int) -> None:
+        self.lr[trainer.global_step] = trainer.optimizers[0].param_groups[0]["lr"]
+
+
+def test_resume_to_more_steps_follows_the_longer_cosine(store: Path, tmp_path: Path) -> None:
+    from r2c.train.cli import run as train_run
+
+    def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
+        return lr_min + (lr - lr_min) * (1 + np.cos(np.pi * step / total)) / 2
+
+    common = [str(SMOKE), "--log=none", "--data.num_workers=0", f"--data.root={store}", "--model.net=r2c-tiny",
+              "--data.crop_size=32", "--data.batch_size=3", "--trainer.val_check_interval=100",
+              "--trainer.limit_val_batches=1"]
+    whole, first, resumed = _LrRecorder(), _LrRecorder(), _LrRecorder()
+    train_run([*common, "--trainer.max_steps=8", f"--trainer.default_root_dir={tmp_path / 'whole'}"], [whole])
+    run = tmp_path / "short"
+    train_run([*common, "--trainer.max_steps=6", f"--trainer.default_root_dir={run}"], [first])
+    train_run([*common, "--trainer.max_steps=8", f"--trainer.default_root_dir={run}", "--ckpt_path=last"], [resumed])
+    assert sorted(whole.lr) == list(range(8)) and sorted(first.lr) == list(range(6))
+    assert sorted(resumed.lr) == [6, 7]  # the resume continues at step 6
+    for step in range(8):
+        assert whole.lr[step] == pytest.approx(cosine_lr(step, 8, 1e-3, 1e-7), rel=1e-6)
+    # After the resume the lr goes on down the 8-step cosine (the saved 6-step schedule would restart it).
+    for step in (6, 7):
+        assert resumed.lr[step] == pytest.approx(whole.lr[step], rel=1e-6)
+    assert resumed.lr[6] > resumed.lr[7] > 1e-7
+
+
+def test_validation_metrics_are_fp32_under_bf16_autocast() -> None:
+    from r2c.train import R2CModule
+
+    torch.manual_seed(0)
+    module = R2CModule(net="r2c-tiny")
+    batch = {"input": torch.randint(0, 256, (2, 3, 32, 32), dtype=torch.uint8),
+             "target": torch.randint(0, 256, (2, 3, 32, 32), dtype=torch.uint8),
+             "mask": torch.zeros(2, 1, 32, 32, dtype=torch.bool)}
+    scores = []
+    for autocast in (True, False):  # as Lightning runs validation_step under precision="bf16-mixed", then fp32
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            module.validation_step(batch, 0)
+        scores.append((float(module.val_psnr.compute()), float(module.val_ssim.compute())))
+        module.val_psnr.reset()
+        module.val_ssim.reset()
+    assert scores[0] == scores[1]
+
+
+@pytest.mark.parametrize("damage", ["truncated", "pickle", "weights-only"])
+def test_resume_from_a_damaged_checkpoint_is_one_sentence(damage: str, store: Path, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    run.mkdir()
+    last = run / "last.ckpt"
+    buffer = io.BytesIO()
+    torch.save({"state_dict": {"w": torch.zeros(64)}, "global_step": 6}, buffer)
+    data = buffer.getvalue()
+    # "pickle": zeroed bytes inside data.pkl, where torch's error advises weights_only=False (as in issue 10).
+    last.write_bytes({"truncated": data[: len(data) // 2], "pickle": data[:80] + bytes(40) + data[120:],
+                      "weights-only": data}[damage])
+    capsys.readouterr()
+    assert train([f"--data.root={store}", f"--trainer.default_root_dir={run}", "--data.crop_size=32",
+                  "--ckpt_path=last"]) == 2
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("r2c: error: cannot resume from ") and str(last) in lines[0]
+    assert "weights_only" not in err and "Traceback" not in err

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -33,6 +34,7 @@ from r2c.data.build_runner import pool_context, run_tasks
 from r2c.data.degrade import AppendixConfig, config_record
 from r2c.data.degrade_geometric import GeometricConfig
 from r2c.data.degrade_geometric import config_record as geometric_record
+from r2c.data.empty_split import empty_split_reason
 from r2c.data.lerobot_source import EpisodeReadError, open_source, sample_frame_indices
 from r2c.data.pair_store import read_png, read_shard_index, shard_complete, shard_dir
 from r2c.data.preview import pick_evenly, preview_grid
@@ -276,7 +278,8 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         assert isinstance(err, EpisodeReadError)
         if config.on_error == "fail":
             raise R2CError(f"{err}; rerun with --on-error skip to leave unreadable episodes out.") from err
-        record = {"episode_index": err.episode_index, "file": err.file, "reason": err.reason, "shard": task.shard}
+        record = {"episode_index": err.episode_index, "file": err.file, "reason": err.reason, "shard": task.shard,
+                  "split": task.split}
         atomic_write_json(marker, record)
         report.skipped.append(record)
 
@@ -322,6 +325,11 @@ def _finish(
     pair_store.write_manifest(out, shards, build, provenance, skipped)
     report.complete = True
     report.num_pairs = sum(s["count"] for s in shards)
+    for split in ("train", "val"):  # at most one is empty: the store has pairs
+        if why := empty_split_reason(shards, skipped, build, split):
+            word = "training" if split == "train" else "validation"
+            print(f"build-pairs: warning: {out} has no {word} pairs: {why[0]}; r2c train needs both splits "
+                  f"(rebuild with {why[1]}).", file=sys.stderr)
 
 
 def _write_preview(out: Path, shards: Sequence[dict[str, Any]], wanted: int) -> None:

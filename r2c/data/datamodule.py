@@ -16,6 +16,7 @@ import torch
 from lightning.pytorch.utilities import rank_zero_warn
 from torch.utils.data import DataLoader, Dataset
 
+from r2c.data.empty_split import empty_split_reason
 from r2c.data.pair_store import PairStore
 from r2c.errors import R2CError
 
@@ -108,12 +109,15 @@ class R2CDataModule(L.LightningDataModule):
         if self.train_set is not None:
             return
         train, val = PairStore(self.root, split="train"), PairStore(self.root, split="val")
-        if len(train) == 0:
-            raise R2CError(f"pair store {self.root} has no training pairs: rebuild it with r2c build-pairs.")
-        if len(val) == 0:
-            raise R2CError(
-                f"pair store {self.root} has no validation pairs: rebuild it with r2c build-pairs --val-fraction > 0."
-            )
+        for split, pairs in (("train", train), ("val", val)):
+            if len(pairs) == 0:  # say why, from the manifest (the fix depends on it)
+                m = train.manifest
+                why = empty_split_reason(m.get("shards", []), m.get("skipped") or [], m.get("build") or {}, split)
+                what, fix = why or ("its shards hold no pairs", "r2c build-pairs")
+                word = "training" if split == "train" else "validation"
+                raise R2CError(
+                    f"pair store {self.root} has no {word} pairs: {what}; rebuild it (r2c build-pairs) with {fix}."
+                )
         h, w = train[0]["input"].shape[:2]
         if self.crop_size > min(h, w):
             rank_zero_warn(f"data.crop_size={self.crop_size} exceeds the {h}x{w} frames; training on whole frames.")

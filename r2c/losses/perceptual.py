@@ -56,6 +56,7 @@ class VGGPerceptualLoss(nn.Module):
     pred, target: float (B, 3, H, W) RGB in [0, 1]; ImageNet mean/std normalisation is applied here. Returns a 0-d
     tensor. layers: VGG16 module names (``conv3_3`` is the feature *before* its ReLU, as in BasicSR; ``relu3_3`` after).
     N_l is the element count of a feature map, so each term is a mean absolute difference (averaged over the batch).
+    ``weights[i]`` belongs to ``layers[i]`` in whatever order the layers are listed; a layer listed twice is refused.
 
     The VGG is held outside the module's registered children on purpose: it is not trained, not in ``state_dict``
     (checkpoints stay small and load without VGG weights), not seen by DDP or the optimiser, and follows the
@@ -79,8 +80,16 @@ class VGGPerceptualLoss(nn.Module):
         unknown = [name for name in self.layers if name not in names]
         if unknown:
             raise R2CError(f"unknown VGG16 layer(s) {', '.join(unknown)}; valid names: {', '.join(names)}.")
+        twice = sorted({name for name in self.layers if self.layers.count(name) > 1}, key=names.index)
+        if twice:
+            raise R2CError(
+                f"VGG perceptual loss layer(s) {', '.join(twice)} listed more than once; list each layer once with "
+                "its weight."
+            )
         self.weights_path = resolve_vgg16_weights(weights_path)
-        self._index = {names.index(name): w for name, w in zip(self.layers, self.weights, strict=True)}
+        # Network index -> weight, sorted by depth: _features yields maps in network order, whatever order the
+        # user listed the layers in, so each weight must be keyed by its layer, not by its position in the list.
+        self._index = dict(sorted((names.index(name), w) for name, w in zip(self.layers, self.weights, strict=True)))
         self._holder: list[nn.Sequential] = [self._load(max(self._index) + 1)]
         self._mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
         self._std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
@@ -100,6 +109,11 @@ class VGGPerceptualLoss(nn.Module):
         if missing:
             raise R2CError(f"{self.weights_path} is not a VGG16 state dict (missing {missing[0]}).")
         features.load_state_dict({k: state[k] for k in wanted}, strict=True)
+        # torchvision's ReLUs are in-place: a deeper layer would overwrite a kept pre-ReLU map (conv3_3) with its
+        # ReLU, so the loss would compare relu3_3 while saying conv3_3.
+        for module in features:
+            if isinstance(module, nn.ReLU):
+                module.inplace = False
         features.eval().requires_grad_(False)
         return features
 
@@ -107,13 +121,14 @@ class VGGPerceptualLoss(nn.Module):
     def vgg(self) -> nn.Sequential:
         return self._holder[0]
 
-    def _features(self, x: torch.Tensor) -> list[torch.Tensor]:
+    def _features(self, x: torch.Tensor) -> dict[int, torch.Tensor]:
+        """Feature maps of the chosen layers, keyed by their index in ``self.vgg``."""
         x = (x - self._mean) / self._std
-        out = []
+        out = {}
         for i, layer in enumerate(self.vgg):
             x = layer(x)
             if i in self._index:
-                out.append(x)
+                out[i] = x
         return out
 
     def forward(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -124,6 +139,6 @@ class VGGPerceptualLoss(nn.Module):
             target_feats = self._features(target.float())
         pred_feats = self._features(pred.float())
         total = pred.new_zeros((), dtype=torch.float32)
-        for weight, fp, ft in zip(self._index.values(), pred_feats, target_feats, strict=True):
-            total = total + weight * (fp.float() - ft.float()).abs().mean()
+        for index, weight in self._index.items():
+            total = total + weight * (pred_feats[index].float() - target_feats[index].float()).abs().mean()
         return total

@@ -34,7 +34,7 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from r2c.data.datamodule import R2CDataModule
 from r2c.errors import R2CError
-from r2c.train.last_checkpoint import SaveLastCheckpoint, save_checkpoint
+from r2c.train.last_checkpoint import SaveLastCheckpoint, check_resumable, save_checkpoint
 from r2c.train.module import VAL_GRID_FILE, VAL_METRICS_FILE, R2CModule
 
 USAGE = (
@@ -193,6 +193,8 @@ def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[s
         ckpt_path = str(root / "last.ckpt")
     if ckpt_path and not Path(ckpt_path).is_file():
         raise R2CError(f"checkpoint to resume from {ckpt_path} does not exist.")
+    if ckpt_path:
+        check_resumable(Path(ckpt_path))
     # Fail before any step (and before DDP starts more processes) on a bad store or missing VGG weights.
     data.check()
     model.check_ready()

@@ -131,6 +131,33 @@ class R2CModule(L.LightningModule):
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=total, eta_min=hp.lr_min)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
 
+    def on_train_start(self) -> None:
+        self.fit_schedule_to_run()
+
+    def fit_schedule_to_run(self) -> None:
+        """Put the restored cosine schedule on this run's length, ``model.lr`` and ``model.lr_min``.
+
+        A resume restores the scheduler's saved state, which holds the old run's length: a 6-step run resumed to 8
+        steps would restart the cosine (lr back up from lr_min). This sets the schedule to the one
+        ``configure_optimizers`` builds for this run and each group's lr to its closed-form value at the restored
+        step, from which CosineAnnealingLR's recursion continues; on a fresh run it changes nothing.
+        """
+        hp = self.hparams
+        total = int(self.trainer.estimated_stepping_batches)
+        for config in self.trainer.lr_scheduler_configs:
+            scheduler = config.scheduler
+            if not isinstance(scheduler, torch.optim.lr_scheduler.CosineAnnealingLR):
+                continue
+            groups = scheduler.optimizer.param_groups
+            wanted = (total, float(hp.lr_min), [float(hp.lr)] * len(groups))
+            if (scheduler.T_max, scheduler.eta_min, scheduler.base_lrs) == wanted:
+                continue
+            scheduler.T_max, scheduler.eta_min, scheduler.base_lrs = wanted
+            lr = cosine_lr(scheduler.last_epoch, total, float(hp.lr), float(hp.lr_min))
+            for group in groups:
+                group["initial_lr"], group["lr"] = float(hp.lr), lr
+            scheduler._last_lr = [lr] * len(groups)  # what get_last_lr() (and LearningRateMonitor) report
+
     # ----- steps -----
     def _to_float(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         fmt = torch.channels_last if self._channels_last else torch.contiguous_format
@@ -169,10 +196,12 @@ class R2CModule(L.LightningModule):
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> None:
         x, y = self._to_float(batch)
-        pred = self.net(x).float().clamp(0.0, 1.0)
         self._val_images += len(x)  # on this process; summed over processes at the epoch end
-        # Metrics in fp32 even under mixed precision (SSIM's Gaussian filter is a convolution autocast would cast).
+        # The forward pass and the metrics in fp32 even under mixed precision: val/psnr picks best.ckpt, so it must
+        # score the weights, not bf16 rounding of the output (and SSIM's Gaussian filter is a convolution autocast
+        # would cast too).
         with torch.autocast(device_type=self.device.type, enabled=False):
+            pred = self.net(x.float()).float().clamp(0.0, 1.0)
             self._update_metrics(x.float(), pred, y.float(), batch["mask"].float())
 
     def _update_metrics(self, x: torch.Tensor, pred: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> None:
@@ -249,6 +278,12 @@ class R2CModule(L.LightningModule):
                     logger.experiment.add_image("val/grid", grid, self.global_step, dataformats="HWC")
             except Exception as err:  # a logger failing to show a picture must not stop training
                 self.print(f"could not log the validation grid to {name}: {err}")
+
+
+def cosine_lr(step: int, total: int, lr: float, lr_min: float) -> float:
+    """The learning rate at optimizer step ``step`` of a ``total``-step cosine from ``lr`` to ``lr_min``."""
+    step = min(max(step, 0), total)
+    return lr_min + (lr - lr_min) * (1.0 + math.cos(math.pi * step / total)) / 2.0
 
 
 def masked_mean(values: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
