@@ -360,3 +360,77 @@ def test_shifts_command_writes_a_consistent_set(tmp_path: Path) -> None:
     assert again.returncode == 2 and "already exists" in again.stderr
     heldout = run_r2c("libero", "shifts", "--out", str(tmp_path / "h"), "--suites", "libero_90")
     assert heldout.returncode == 2 and "held out" in heldout.stderr and "Traceback" not in heldout.stderr
+
+
+# ---------------------------------------------------------------------------------------------------------------
+# Reference frames of a shift set
+# ---------------------------------------------------------------------------------------------------------------
+def test_reference_plan_avoids_the_scene_state_and_is_seeded() -> None:
+    from r2c.libero.selection import EpisodePlan
+    from r2c.libero.shifts import reference_plan
+
+    plan = EpisodePlan("libero_goal", 2, 5, motion_seed=1234)
+    refs = reference_plan(plan, 3, range(0, 8))
+    assert refs == reference_plan(plan, 3, range(0, 8))  # deterministic from the scene's seed
+    states = [s for s, _ in refs]
+    assert len(set(states)) == 3 and 5 not in states and all(0 <= s < 8 for s in states)
+    assert len({seed for _, seed in refs} | {plan.motion_seed}) == 4  # own arm paths, not the scene's
+    assert reference_plan(EpisodePlan("libero_goal", 2, 5, motion_seed=99), 3, range(0, 8)) != refs
+    assert reference_plan(plan, 0, [5]) == []
+    with pytest.raises(R2CError, match="--references 2 needs 2 initial states"):
+        reference_plan(plan, 2, [5, 6])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--references", "-1"], "must not be negative"),
+        (["--reference-states", "50"], "out of range"),
+        (["--init-states", "41", "--reference-states", "41", "3", "--references", "2"], "needs 2 initial states"),
+    ],
+)
+def test_shifts_bad_reference_flags_are_one_sentence(tmp_path: Path, args: list[str], message: str, capsys) -> None:
+    from r2c.cli import main
+
+    assert main(["libero", "shifts", "--out", str(tmp_path / "s"), "--suites", "libero_goal", *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
+
+
+def test_bundled_shift_set_has_references_of_other_training_states(shifts_mini: Path) -> None:
+    from r2c.evaluation.shiftset import ShiftSet
+
+    shift_set = ShiftSet(shifts_mini, family="shift", displacements=[0.0])
+    assert shift_set.has_references
+    for scene in shift_set.scenes.values():
+        states = [ref["init_state"] for ref in scene["references"]]
+        assert len(states) == 2 and all(0 <= s <= 39 for s in states) and scene["init_state"] not in states
+    by_scene = {item.scene: item for item in shift_set}
+    assert len(by_scene) == 2
+    for item in by_scene.values():
+        assert [r.shape for r in item.references] == [(128, 128, 3)] * 2
+        # Objects and arm are elsewhere: a clear share of pixels differs from G0, but most of the scene is alike.
+        differs = np.abs(item.references[0].astype(int) - item.nominal_rgb.astype(int)).max(-1) > 25
+        assert 0.03 < differs.mean() < 0.5
+        other = next(o for o in by_scene.values() if o is not item)
+        assert np.array_equal(item.unrelated_reference, other.references[0])
+
+
+@pytest.mark.sim
+def test_shifts_command_renders_references(tmp_path: Path) -> None:
+    from r2c.evaluation.shiftset import ShiftSet
+
+    out = tmp_path / "set"
+    result = run_r2c(
+        "libero", "shifts", "--out", str(out), "--suites", "libero_goal", "--tasks", "2", "--init-states", "41",
+        "--displacements", "0", "--positions", "1", "--size", "48", "48", "--arm-steps", "4",
+        "--references", "2", "--reference-states", "41", "3", "7", "--quiet",
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    scene = json.loads((out / "manifest.json").read_text())["scenes"][0]
+    assert [r["file"] for r in scene["references"]] == ["reference_0_rgb.png", "reference_1_rgb.png"]
+    assert sorted(r["init_state"] for r in scene["references"]) == [3, 7]  # never the scene's own state 41
+    item = ShiftSet(out)[0]
+    assert [r.shape for r in item.references] == [(48, 48, 3)] * 2 and item.unrelated_reference is None
+    assert not np.array_equal(item.references[0], item.nominal_rgb)
+    assert not np.array_equal(item.references[0], item.references[1])

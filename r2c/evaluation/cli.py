@@ -12,8 +12,10 @@ from r2c.errors import R2CError
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="r2c eval",
-        description="Evaluate the raw shifted view, the re-render, Telea inpainting and R2C against G0 on a "
-        "camera-shift set (made by 'r2c libero shifts'). Writes views.csv, summary.csv, summary.md, "
+        description="Evaluate the raw shifted view, the re-render, Telea inpainting, ref-fill (holes copied from "
+        "the scene's reference frame, when the set has references) and R2C (a reference-guided model also with "
+        "an unrelated reference and with none) against G0 on a camera-shift set (made by 'r2c libero shifts'). "
+        "Writes views.csv, summary.csv, summary.md, "
         "metrics.png and example grids.",
     )
     parser.add_argument("shiftset", type=Path, help="camera-shift set folder")

@@ -1,8 +1,10 @@
 """Restoration quality on a camera-shift set, against the nominal (training-camera) render G0.
 
 For every shifted view: the raw shifted image, its re-render into the training camera (``r2c.runtime.reproject``),
-the re-render inpainted with OpenCV Telea (the classical baseline), and the re-render restored by R2C
-(``r2c.runtime.Restorer``). Whole-frame metrics, and the same metrics on the re-render's missing pixels only.
+the re-render inpainted with OpenCV Telea (the classical baseline), the re-render with its holes copied from a
+reference frame of the same scene ("ref-fill", when the set has references), and the re-render restored by R2C
+(``r2c.runtime.Restorer``); a reference-guided model runs with the scene's reference, with an unrelated scene's
+reference and with none. Whole-frame metrics, and the same metrics on the re-render's missing pixels only.
 """
 
 from __future__ import annotations
@@ -21,11 +23,11 @@ from tqdm import tqdm
 from r2c.atomic import atomic_write_bytes, atomic_write_text
 from r2c.data.pair_store import encode_png
 from r2c.evaluation.metrics import score
-from r2c.evaluation.shiftset import ShiftSet
+from r2c.evaluation.shiftset import ShiftItem, ShiftSet
 from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
 
-METHODS = ("raw", "rerender", "telea", "r2c")
+METHODS = ("raw", "rerender", "telea", "ref-fill", "r2c", "r2c-unrelated", "r2c-noref")
 TELEA_RADIUS = 3
 
 
@@ -56,6 +58,31 @@ def telea(image: np.ndarray, missing: np.ndarray) -> np.ndarray:
     return cv2.inpaint(image, missing.astype(np.uint8), TELEA_RADIUS, cv2.INPAINT_TELEA)
 
 
+def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """The re-render (uint8 HxWx3) with its ``missing`` (bool HxW) pixels copied from ``reference`` (uint8 HxWx3,
+    a nominal-camera frame of the same scene at another moment): restoration with no learning at all."""
+    if reference.shape != image.shape:
+        raise ValueError(f"reference {reference.shape} and image {image.shape} must have the same shape")
+    return np.where(missing[..., None], reference, image)
+
+
+def restore_outputs(restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem) -> dict[str, np.ndarray]:
+    """The model's methods for one view: ``r2c`` for an image-only model; for a reference-guided one ``r2c`` (the
+    scene's first reference; only when the scene has references), ``r2c-unrelated`` (another task's reference;
+    only when the set has one) and ``r2c-noref`` (no reference). A model that takes the mask gets ``valid``."""
+    inputs = getattr(restorer, "inputs", ("image",))  # Restorers from before the mask and reference inputs
+    extra = {"valid": valid} if "valid" in inputs else {}
+    if "reference" not in inputs:
+        return {"r2c": restorer.restore(image, **extra)}
+    out = {}
+    if view.references:
+        out["r2c"] = restorer.restore(image, reference=view.references[0], **extra)
+    if view.unrelated_reference is not None:
+        out["r2c-unrelated"] = restorer.restore(image, reference=view.unrelated_reference, **extra)
+    out["r2c-noref"] = restorer.restore(image, reference=None, **extra)
+    return out
+
+
 def _grid(images: list[np.ndarray]) -> np.ndarray:
     h = images[0].shape[0]
     tiles = [cv2.resize(im, (im.shape[1] * h // im.shape[0], h), interpolation=cv2.INTER_AREA) for im in images]
@@ -75,8 +102,10 @@ def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per
         if raw.shape != g0.shape:
             raw = cv2.resize(raw, (w, h), interpolation=cv2.INTER_AREA)
         outputs = {"raw": raw, "rerender": render.image, "telea": telea(render.image, missing)}
+        if view.references:
+            outputs["ref-fill"] = ref_fill(render.image, missing, view.references[0])
         if restorer is not None:
-            outputs["r2c"] = restorer.restore(render.image)
+            outputs.update(restore_outputs(restorer, render.image, render.valid, view))
         for method, image in outputs.items():
             s = score(image, g0, missing)
             rows.append(
@@ -87,7 +116,8 @@ def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per
         if grids_done[key] < grids_per_group:
             grids_done[key] += 1
             name = f"{view.family}_{key[1]:.2f}m_{view.scene}_{view.item}.png".replace("/", "-")
-            atomic_write_bytes(out / "grids" / name, encode_png(_grid([g0, *outputs.values()])))
+            tiles = [g0, *outputs.values(), *view.references[:1]]  # the reference last, for comparison
+            atomic_write_bytes(out / "grids" / name, encode_png(_grid(tiles)))
     return rows
 
 
@@ -118,9 +148,11 @@ def markdown_table(summary: list[dict[str, object]]) -> str:
         lines.append("|" + "---|" * (2 + len(methods) + len(methods) - ("raw" in methods)))
         for disp in sorted({float(e["displacement"]) for e in summary if e["family"] == family}):
             cells = {e["method"]: e for e in summary if e["family"] == family and e["displacement"] == disp}
-            miss = 100 * float(cells[methods[0]]["missing_fraction"])
-            whole = [f"{cells[m]['psnr']:.2f} / {cells[m]['ssim']:.3f}" for m in methods]
-            region = [f"{cells[m]['psnr_missing']:.2f} / {cells[m]['ssim_missing']:.3f}" for m in methods if m != "raw"]
+            miss = 100 * float(next(iter(cells.values()))["missing_fraction"])
+            # A method can miss a group (e.g. no unrelated reference for some scenes): its cell reads "-".
+            whole = [f"{cells[m]['psnr']:.2f} / {cells[m]['ssim']:.3f}" if m in cells else "-" for m in methods]
+            region = [f"{cells[m]['psnr_missing']:.2f} / {cells[m]['ssim_missing']:.3f}" if m in cells else "-"
+                      for m in methods if m != "raw"]
             lines.append(f"| {disp:.2f} | {miss:.1f} | " + " | ".join(whole + region) + " |")
         lines.append("")
     return "\n".join(lines)

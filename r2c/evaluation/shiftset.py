@@ -9,11 +9,14 @@ SET/
   scenes/<scene>/nominal_depth.png  its z-depth, uint16 millimetres (0 = invalid)
   scenes/<scene>/<item>_rgb.png     the shifted camera's RGB
   scenes/<scene>/<item>_depth.png   the shifted camera's z-depth, uint16 millimetres (0 = invalid)
+  scenes/<scene>/reference_<k>_rgb.png  nominal-camera RGB of the same task at another initial state (optional)
 ```
 
 ``manifest.json`` holds, per scene, the nominal camera (``K``, ``T_world_cam``) and, per item, the shifted camera
 (``K``, ``T_world_cam``), ``T_dst_src`` (shifted camera = source -> nominal camera = destination, OpenCV axes),
-the displacement of the camera centre in metres, the family and its parameters.
+the displacement of the camera centre in metres, the family and its parameters. A scene's ``references`` list
+(absent in sets made before references existed: read as empty) names its reference frames with their initial
+state and seed.
 """
 
 from __future__ import annotations
@@ -52,6 +55,10 @@ class ShiftItem:
         displacement: distance (m) between the shifted and the nominal camera centres.
         family: "shift" (the paper's displacement protocol) or a LIBERO-Plus family ("orbit", "distance", "yawpitch").
         params: the family's parameters (for example ``direction``, ``azimuth_deg``, ``scale``, ``yaw_deg``).
+        references: uint8 (H, W, 3) nominal-camera frames of the same task at other initial states (objects and
+            arm elsewhere), in manifest order; empty for a set without references.
+        unrelated_reference: uint8 (H, W, 3), the first reference of the next scene (manifest order, wrapping
+            around) of another (suite, task) that has references; None when no such scene exists.
     """
 
     scene: str
@@ -66,6 +73,8 @@ class ShiftItem:
     displacement: float
     family: str
     params: dict[str, Any] = field(default_factory=dict)
+    references: list[np.ndarray] = field(default_factory=list)
+    unrelated_reference: np.ndarray | None = None
 
 
 def read_rgb_png(path: Path) -> np.ndarray:
@@ -113,6 +122,7 @@ class ShiftSet:
             items = [it for it in items if any(abs(it["displacement"] - d) < 1e-3 for d in displacements)]
         self.items: list[dict[str, Any]] = items
         self._nominal_cache: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._reference_cache: dict[str, list[np.ndarray]] = {}
 
     @property
     def size(self) -> tuple[int, int]:
@@ -145,6 +155,35 @@ class ShiftSet:
             )
         return self._nominal_cache[scene_id]
 
+    @property
+    def has_references(self) -> bool:
+        """Whether any scene of the set holds reference frames."""
+        return any(scene.get("references") for scene in self.scenes.values())
+
+    def references(self, scene_id: str) -> list[np.ndarray]:
+        """The scene's reference frames, uint8 (H, W, 3) each, in manifest order (empty for older sets)."""
+        if scene_id not in self._reference_cache:
+            if len(self._reference_cache) >= 8:  # the scenes being read and their unrelated partners
+                self._reference_cache.pop(next(iter(self._reference_cache)))
+            folder = self.root / "scenes" / scene_id
+            entries = self.scenes[scene_id].get("references") or []
+            self._reference_cache[scene_id] = [read_rgb_png(folder / str(entry["file"])) for entry in entries]
+        return self._reference_cache[scene_id]
+
+    def unrelated_scene(self, scene_id: str) -> str | None:
+        """The next scene after ``scene_id`` in manifest order (wrapping around) whose (suite, task) differs and
+        that has references; None when there is none (for example a set of one task)."""
+        order = list(self.scenes)
+        start = order.index(scene_id)
+        own = self.scenes[scene_id]
+        for other in order[start + 1 :] + order[:start]:
+            meta = self.scenes[other]
+            if (meta.get("suite"), meta.get("task_index")) != (own.get("suite"), own.get("task_index")) and meta.get(
+                "references"
+            ):
+                return other
+        return None
+
     def __getitem__(self, index: int) -> ShiftItem:
         if not -len(self) <= index < len(self):
             raise IndexError(f"shift-set index {index} out of range for {len(self)} items")
@@ -152,6 +191,7 @@ class ShiftSet:
         scene = self.scenes[meta["scene"]]
         folder = self.root / "scenes" / meta["scene"]
         nominal_rgb, nominal_depth = self._nominal(meta["scene"])
+        unrelated = self.unrelated_scene(meta["scene"])
         return ShiftItem(
             scene=meta["scene"],
             item=meta["id"],
@@ -165,6 +205,8 @@ class ShiftSet:
             displacement=float(meta["displacement"]),
             family=str(meta["family"]),
             params=dict(meta.get("params", {})),
+            references=list(self.references(meta["scene"])),
+            unrelated_reference=None if unrelated is None else self.references(unrelated)[0],
         )
 
     def __iter__(self) -> Iterator[ShiftItem]:

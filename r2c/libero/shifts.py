@@ -9,6 +9,10 @@ Families of camera moves:
   ``distance`` scales the camera's offset from the pivot by 1.15-2.0 keeping its orientation; ``yawpitch`` turns
   the camera in place by a yaw (about world z) and a pitch (about the camera x axis) of 2-10 deg each, either sign.
 
+Per scene the set also holds ``--references`` nominal-view RGB frames of the same task at other initial states
+(with the arm on its own scripted path): the kind of frame a user's training dataset, recorded by the nominal
+camera in the same workspace, holds. Reference-guided restorers and the "ref-fill" baseline of `r2c eval` use them.
+
 The output format is read by :class:`r2c.evaluation.shiftset.ShiftSet` (re-exported here), which needs no simulator.
 """
 
@@ -39,7 +43,15 @@ from r2c.libero.env import (
     look_at,
     resolve_task,
 )
-from r2c.libero.selection import EpisodePlan, add_scene_arguments, check_size, new_output_dir, plan_from_args
+from r2c.libero.selection import (
+    NUM_INIT_STATES,
+    EpisodePlan,
+    add_scene_arguments,
+    check_size,
+    new_output_dir,
+    parse_index_list,
+    plan_from_args,
+)
 
 __all__ = ["FAMILIES", "ShiftItem", "ShiftSet", "main"]
 
@@ -47,6 +59,8 @@ FAMILIES = ("shift", "orbit", "distance", "yawpitch")
 DEFAULT_DISPLACEMENTS = tuple(round(0.1 * i, 1) for i in range(10))
 LIBERO_PLUS_PIVOT = (0.0, 0.0, 0.8)
 MAX_ATTEMPTS = 60
+DEFAULT_REFERENCES = 2
+DEFAULT_REFERENCE_STATES = "0-39"  # the recorder's default pool: what a user's training dataset shows
 
 
 # ----------------------------------------------------------------------------------------------------------------
@@ -176,6 +190,39 @@ class ShiftConfig:
     seed: int
     arm_steps: int
     pivot: tuple[float, float, float]
+    references: int = 0
+    reference_states: tuple[int, ...] = ()
+
+
+def reference_plan(plan: EpisodePlan, count: int, pool: Sequence[int]) -> list[tuple[int, int]]:
+    """The (initial state, seed) of each of a scene's ``count`` reference frames.
+
+    States are drawn without replacement from ``pool`` minus the scene's own state; both the draw and each
+    reference's seed (fixture jitter and arm path) follow from the scene's seed, so a scene's references do not
+    depend on which other scenes the set holds, and never reuse the scene's own camera or arm seed.
+    """
+    candidates = [s for s in dict.fromkeys(pool) if s != plan.init_state]
+    if count > len(candidates):
+        raise R2CError(
+            f"--references {count} needs {count} initial states other than the scene's own ({plan.init_state}), "
+            f"but --reference-states gives {len(candidates)}."
+        )
+    if count == 0:
+        return []
+    rng = np.random.default_rng([plan.motion_seed, 0x5EF])
+    states = [candidates[i] for i in rng.choice(len(candidates), size=count, replace=False)]
+    seeds = np.random.SeedSequence([plan.motion_seed, 0x5EF, 1]).generate_state(count)
+    return [(int(state), int(seed)) for state, seed in zip(states, seeds, strict=True)]
+
+
+def _move_arm(scene: LiberoScene, steps: int, rng: np.random.Generator) -> None:
+    """Drive the arm ``steps`` control steps along a seeded scripted path from where it stands."""
+    from r2c.libero.motion import ScriptedPath
+
+    if steps:
+        path = ScriptedPath(*scene.eef_pose(), scene.surface_height, steps, scene.control_freq, rng)
+        for step in range(steps):
+            scene.step(path.action(step, *scene.eef_pose()))
 
 
 def _scene_cameras(
@@ -244,8 +291,6 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
     """Write the shift set described by ``config`` (to a temporary folder, renamed at the end)."""
     from tqdm import tqdm
 
-    from r2c.libero.motion import ScriptedPath
-
     tmp = config.out.parent / f".{config.out.name}.partial-{os.getpid()}"
     config.out.parent.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
@@ -262,11 +307,7 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
                 scene = LiberoScene(task, config.height, config.width)
             scene.reset(plan.init_state, seed=plan.motion_seed)
             rng = np.random.default_rng(plan.motion_seed)
-            if config.arm_steps:  # move the arm off its home pose so scenes differ in more than objects
-                start = scene.eef_pose()
-                path = ScriptedPath(*start, scene.surface_height, config.arm_steps, scene.control_freq, rng)
-                for step in range(config.arm_steps):
-                    scene.step(path.action(step, *scene.eef_pose()))
+            _move_arm(scene, config.arm_steps, rng)  # off its home pose, so scenes differ in more than objects
             scene_id = f"{plan.suite}_t{plan.task_index:02d}_s{plan.init_state:02d}"
             info, views = _scene_cameras(scene, config, rng)
             nominal = info.pop("_nominal")
@@ -277,6 +318,14 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
                 atomic_write_bytes(folder / f"{meta['id']}_rgb.png", encode_png(view.rgb))
                 atomic_write_bytes(folder / f"{meta['id']}_depth.png", encode_depth_png(view.depth))
                 items_meta.append({"scene": scene_id, **meta})
+            # After the views, so that adding references leaves every view of the set as it was.
+            references = []
+            for k, (state, seed) in enumerate(reference_plan(plan, config.references, config.reference_states)):
+                scene.reset(state, seed=seed)
+                _move_arm(scene, config.arm_steps, np.random.default_rng(seed))
+                name = f"reference_{k}_rgb.png"
+                atomic_write_bytes(folder / name, encode_png(scene.render_rgb(AGENTVIEW)))
+                references.append({"file": name, "init_state": state, "seed": seed})
             scenes_meta.append(
                 {
                     "id": scene_id,
@@ -289,6 +338,7 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
                     "arm_steps": config.arm_steps,
                     "surface_z": scene.surface_height,
                     **info,
+                    "references": references,
                 }
             )
         manifest = {
@@ -302,6 +352,8 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
             "displacements": list(config.displacements),
             "positions": config.positions,
             "pivot": list(config.pivot),
+            "references": config.references,
+            "reference_states": list(config.reference_states),
             "conventions": {
                 "images": "uint8 RGB PNG, rows top to bottom",
                 "depth": "uint16 PNG, z-depth along the optical axis in millimetres, 0 = invalid",
@@ -310,6 +362,8 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
                 "T_dst_src": "4x4 shifted camera (source) -> nominal camera (destination): inv(T_world_nominal) @ "
                 "T_world_shifted",
                 "displacement": "distance between the shifted and nominal camera centres, metres",
+                "references": "per scene, nominal-camera RGB of the same task at other initial states, arm moved "
+                "along its own scripted path (seed)",
             },
             "scenes": scenes_meta,
             "items": items_meta,
@@ -359,6 +413,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--pivot", nargs=3, type=float, default=list(LIBERO_PLUS_PIVOT), metavar=("X", "Y", "Z"),
         help="pivot of the LIBERO-Plus orbit and distance families (default 0 0 0.8)",
     )  # fmt: skip
+    parser.add_argument(
+        "--references", type=int, default=DEFAULT_REFERENCES,
+        help="nominal-view frames of the same task at other initial states per scene (default %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--reference-states", nargs="+", default=[DEFAULT_REFERENCE_STATES],
+        help="initial states the references are drawn from, never the scene's own (default %(default)s: the "
+        "recorder's default, i.e. what a training dataset shows)",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of the scene choice and the camera positions")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
@@ -370,11 +433,21 @@ def _validate(args: argparse.Namespace) -> ShiftConfig:
         raise R2CError("--scenes and --positions must be at least 1.")
     if args.arm_steps < 0:
         raise R2CError("--arm-steps must not be negative.")
+    if args.references < 0:
+        raise R2CError("--references must not be negative.")
+    reference_states = parse_index_list(args.reference_states, "reference initial state")
+    if max(reference_states) >= NUM_INIT_STATES:
+        raise R2CError(
+            f"reference initial state {max(reference_states)} is out of range; LIBERO tasks have initial states "
+            f"0..{NUM_INIT_STATES - 1}."
+        )
     bad = [d for d in args.displacements if not 0.0 <= d <= 2.0]
     if bad:
         raise R2CError(f"displacement {bad[0]} m is out of range; use 0.0 to 2.0 m.")
     out = new_output_dir(args.out)
     plan = plan_from_args(args, args.scenes)
+    for scene in plan:  # refuse a pool too small before any simulator starts
+        reference_plan(scene, args.references, reference_states)
     return ShiftConfig(
         out=out,
         plan=tuple(plan),
@@ -386,6 +459,8 @@ def _validate(args: argparse.Namespace) -> ShiftConfig:
         seed=args.seed,
         arm_steps=args.arm_steps,
         pivot=tuple(args.pivot),
+        references=args.references,
+        reference_states=tuple(reference_states),
     )
 
 
