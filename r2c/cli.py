@@ -32,6 +32,8 @@ def dispatch(prog: str, table: dict[str, tuple[str, str]], argv: Sequence[str]) 
         lines = [f"usage: {prog} COMMAND [ARGS...]", "", "commands:"]
         lines += [f"  {name:<{width}}  {text}" for name, (_, text) in table.items()]
         lines += ["", f"Run '{prog} COMMAND --help' for the options of a command."]
+        if prog == "r2c":
+            lines.append("Run 'r2c --version' for the installed version.")
         print("\n".join(lines))
         return 0 if argv else 2
     name, rest = argv[0], argv[1:]
@@ -41,10 +43,27 @@ def dispatch(prog: str, table: dict[str, tuple[str, str]], argv: Sequence[str]) 
     return int(module.main(rest) or 0)
 
 
+def version() -> str:
+    """The installed distribution's version (package metadata); the source tree's when r2c is not installed."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("r2c")
+    except PackageNotFoundError:
+        from r2c import __version__
+
+        return __version__
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; user errors become one line on stderr and exit status 2."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] in (["--version"], ["-V"]):
+        print(f"r2c {version()}")
+        return 0
     try:
-        return dispatch("r2c", COMMANDS, sys.argv[1:] if argv is None else argv)
+        return dispatch("r2c", COMMANDS, argv)
     except R2CError as err:
         print(f"r2c: error: {err}", file=sys.stderr)
         return 2

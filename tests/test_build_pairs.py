@@ -397,3 +397,30 @@ def test_empty_split_reasons_from_the_manifest():
     two = [{**one[0], "split": "train"}, {**one[0], "episode_index": 1, "split": "train"}]
     assert empty_split_reason(two, [], {"val_fraction": 0.0}, "val") == (
         "it was built with --val-fraction 0", "--val-fraction > 0")
+
+
+def test_every_episode_unreadable_is_an_error_not_an_empty_store(tmp_path, capsys):
+    root = make_dataset(tmp_path / "all-bad", FixtureSpec(episode_lengths=(3, 3), video_file_per_episode=True))
+    for episode in (0, 1):
+        corrupt_video(root, episode=episode)
+    out = tmp_path / "o"
+    code, stdout, err = run_cli(["--root", str(root), "--out", str(out), "--on-error", "skip"], capsys)
+    line = _one_clear_line(err)
+    assert code == 2 and "no pairs were built" in line and "all 2 episodes" in line and "skipped.json" in line
+    assert "store complete" not in stdout
+    assert not (out / "manifest.json").exists() and not (out / "preview.png").exists()
+    assert sorted(s["shard"] for s in json.loads((out / "skipped.json").read_text())["skipped"]) == [
+        "episode_000000",
+        "episode_000001",
+    ]
+
+
+def test_out_below_a_file_is_refused_before_the_dataset_is_read(tmp_path, capsys):
+    plain = tmp_path / "plain.txt"
+    plain.write_text("x")
+    # The dataset does not exist either: the --out check must come first (nothing is opened or built).
+    code, _, err = run_cli(["--root", str(tmp_path / "nowhere"), "--out", str(plain / "store")], capsys)
+    line = _one_clear_line(err)
+    assert code == 2 and "--out" in line and "is a file, not a folder" in line
+    code, _, err = run_cli(["--root", str(tmp_path / "nowhere"), "--out", str(plain)], capsys)
+    assert code == 2 and "exists and is not a folder" in _one_clear_line(err)

@@ -27,3 +27,12 @@ def test_console_script_help_for_every_command() -> None:
         proc = subprocess.run([sys.executable, "-m", "r2c.cli", name, "--help"], capture_output=True, text=True)
         assert proc.returncode == 0, f"{name} --help failed: {proc.stderr[-500:]}"
         assert "usage" in proc.stdout.lower()
+
+
+def test_version_comes_from_the_package_metadata(capsys) -> None:
+    from importlib.metadata import version
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"r2c {version('r2c')}"
+    proc = subprocess.run([sys.executable, "-m", "r2c.cli", "--version"], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"r2c {version('r2c')}"

@@ -172,3 +172,17 @@ def test_geometric_holes_open_at_depth_edges():
 def test_geometric_needs_depth():
     image, depth, k = _scene()
     assert degrade_geometric(image, np.zeros_like(depth), k, pair_rng(0, 0, 0), (0.5, 0.5)) is None
+
+
+def test_geometric_counts_infinite_depth_as_invalid():
+    # +inf (and NaN) is "no surface", as in the runtime: a frame that is mostly inf falls back to the appendix
+    # degradation, and a few inf pixels do not drag the scene centre (the virtual camera's aim) to infinity.
+    image, depth, k = _scene()
+    far = np.full_like(depth, np.inf)
+    far[:2] = depth[:2]  # 1.6 % finite: below min_valid_depth (5 %)
+    for frame in range(4):
+        assert degrade_geometric(image, far, k, pair_rng(0, 0, frame), (0.5, 0.5), shares=ALWAYS_FULL) is None
+    holey = depth.copy()
+    holey[np.arange(len(depth)) % 3 != 0] = np.inf  # two rows in three: a median over all pixels would be inf
+    result = degrade_geometric(image, holey, k, pair_rng(0, 0, 0), (0.5, 0.5), shares=ALWAYS_FULL)
+    assert result is not None and np.isfinite(result.params["scene_centre_m"]).all()

@@ -349,3 +349,19 @@ def test_bad_options_raise() -> None:
 def test_depth_with_channel_axis_and_float64_is_accepted() -> None:
     out = reproject(**dict(GOOD, depth=np.ones((6, 8, 1), np.float64)))
     assert out.valid.all()
+
+
+@pytest.mark.parametrize("hw", [(0, 0), (0, 8), (6, 0)])
+def test_empty_source_image_is_one_clear_error(hw: tuple[int, int]) -> None:
+    with pytest.raises(R2CError, match=r"rgb is empty \(\d+x\d+\)"):
+        reproject(**dict(GOOD, rgb=np.zeros((*hw, 3), np.uint8), depth=np.ones(hw, np.float32)))
+
+
+def test_millimetre_depth_passed_as_metres_warns(recwarn) -> None:
+    from r2c.runtime.reproject import DepthUnitWarning
+
+    reproject(**dict(GOOD, depth=np.full((6, 8), 1.5, np.float32)))  # metres: quiet
+    reproject(**dict(GOOD, depth=np.full((6, 8), np.inf, np.float32)))  # nothing valid: quiet
+    assert not [w for w in recwarn if issubclass(w.category, DepthUnitWarning)]
+    with pytest.warns(DepthUnitWarning, match="beyond 20 m.*metres"):
+        reproject(**dict(GOOD, depth=np.full((6, 8), 1500.0, np.float32)))  # millimetres

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.atomic import atomic_write_bytes, atomic_write_json, check_output_folder
 from r2c.data import pair_store
 from r2c.data.build_runner import pool_context, run_tasks
 from r2c.data.degrade import AppendixConfig, config_record
@@ -203,6 +203,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
     config.validate()
     started = time.perf_counter()
     out = Path(config.out).expanduser().resolve()
+    check_output_folder(out)  # before the dataset is opened: a bad --out is one sentence, not a traceback later
     if config.workers > 1:
         pool_context(start=True)
     source = open_source(config.repo_id, config.root)
@@ -319,8 +320,9 @@ def _finish(
         atomic_write_json(out / SKIPPED_FILE, {"skipped": skipped})
     else:
         (out / SKIPPED_FILE).unlink(missing_ok=True)
-    if shards:
-        _write_preview(out, shards, config.preview_pairs)
+    if not shards:
+        raise _no_pairs(out, skipped)
+    _write_preview(out, shards, config.preview_pairs)
     build = {**identity, "source": provenance}
     pair_store.write_manifest(out, shards, build, provenance, skipped)
     report.complete = True
@@ -330,6 +332,18 @@ def _finish(
             word = "training" if split == "train" else "validation"
             print(f"build-pairs: warning: {out} has no {word} pairs: {why[0]}; r2c train needs both splits "
                   f"(rebuild with {why[1]}).", file=sys.stderr)
+
+
+def _no_pairs(out: Path, skipped: Sequence[dict[str, Any]]) -> R2CError:
+    """The sentence for a build that ends with no pair at all (no manifest is written: a rerun retries)."""
+    if skipped:
+        first = skipped[0]
+        return R2CError(
+            f"no pairs were built: all {len(skipped)} episodes with frames were unreadable and skipped (the first, "
+            f"episode {first['episode_index']}: {first['reason']}; every reason is in {out / SKIPPED_FILE}), so "
+            "the store is not complete."
+        )
+    return R2CError("no pairs were built: no episode of the dataset has frames.")
 
 
 def _write_preview(out: Path, shards: Sequence[dict[str, Any]], wanted: int) -> None:

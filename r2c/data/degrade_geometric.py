@@ -31,9 +31,15 @@ class GeometricConfig:
     depth_tolerance: float = 0.03
 
 
+def valid_depth(depth: np.ndarray) -> np.ndarray:
+    """bool mask of the pixels with a real surface: finite and positive depth (the runtime's convention; +inf and
+    NaN are invalid, not infinitely far)."""
+    return np.isfinite(depth) & (depth > 0)
+
+
 def scene_centre(depth: np.ndarray, k: np.ndarray) -> np.ndarray:
     """Median 3D point (metres, camera coordinates) of the valid pixels of ``depth`` (H, W) float32 with K (3x3)."""
-    rows, cols = np.nonzero(depth > 0)
+    rows, cols = np.nonzero(valid_depth(depth))
     z = depth[rows, cols].astype(np.float64)
     x = (cols - k[0, 2]) / k[0, 0] * z
     y = (rows - k[1, 2]) / k[1, 1] * z
@@ -90,10 +96,10 @@ def degrade_geometric(
 ) -> Degradation | None:
     """The double-reprojection degradation of one frame.
 
-    image: uint8 (H, W, 3) RGB G0; depth: float32 (H, W) z-depth in metres aligned with it (<= 0 invalid);
-    k: 3x3 intrinsics of that image. severity: (lo, hi) in [0, 1], drawn per frame, with the clean and light
-    shares of ``shares`` (default :class:`AppendixConfig`'s). Returns the degraded image, mask and parameters,
-    or None when the frame has too little valid depth (the caller then uses the appendix degradation).
+    image: uint8 (H, W, 3) RGB G0; depth: float32 (H, W) z-depth in metres aligned with it (<= 0, NaN and inf
+    invalid); k: 3x3 intrinsics of that image. severity: (lo, hi) in [0, 1], drawn per frame, with the clean and
+    light shares of ``shares`` (default :class:`AppendixConfig`'s). Returns the degraded image, mask and
+    parameters, or None when the frame has too little valid depth (the caller then uses the appendix degradation).
     """
     from r2c.runtime import reproject
 
@@ -102,7 +108,7 @@ def degrade_geometric(
     h, w = image.shape[:2]
     if depth.shape != (h, w):
         raise ValueError(f"depth {depth.shape} is not aligned with the image {image.shape}")
-    if float((depth > 0).mean()) < config.min_valid_depth:
+    if float(valid_depth(depth).mean()) < config.min_valid_depth:
         return None
     kind, s = draw_severity(rng, severity, shares)
     params: dict[str, Any] = {"degradation": "geometric", "kind": kind, "severity": s}

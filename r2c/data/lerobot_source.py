@@ -10,6 +10,7 @@ machine); image cameras are PNG bytes in the data parquet. Depth cameras are rea
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -20,6 +21,7 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.runtime.reproject import warn_if_not_metres
 
 # Camera names that mark a wrist/hand camera, which never becomes the default external view.
 WRIST_MARKERS = ("wrist", "hand", "eye_in_hand", "gripper")
@@ -82,6 +84,29 @@ class EpisodeReadError(R2CError):
 
     def __str__(self) -> str:
         return f"cannot read episode {self.episode_index} from {self.file} ({self.reason})"
+
+
+class FrameDataError(ValueError):
+    """A frame's stored data is missing or not decodable (an image cell without bytes, a frame index absent from
+    the parquet, intrinsics of the wrong size)."""
+
+
+@functools.cache
+def read_errors() -> tuple[type[BaseException], ...]:
+    """The exception types that mean "this episode's files cannot be read": I/O errors, PyAV/FFmpeg decoding
+    errors, LeRobot's frame-timestamp errors, Arrow (parquet) errors, OpenCV decoding errors and
+    :class:`FrameDataError`. Anything else (a TypeError, an AttributeError, ...) is a bug and propagates."""
+    import av
+    import pyarrow as pa
+    from lerobot.datasets.video_utils import FrameTimestampError
+
+    return (OSError, EOFError, av.error.FFmpegError, FrameTimestampError, pa.ArrowException, cv2.error, FrameDataError)
+
+
+def _frame_cell(by_index: dict[int, Any], index: int, file: str) -> Any:
+    if index not in by_index:
+        raise FrameDataError(f"frame {index} is not in {Path(file).name}")
+    return by_index[index]
 
 
 def is_wrist_camera(key: str) -> bool:
@@ -350,10 +375,10 @@ def _decode_png(cell: Any, root: Path, flags: int) -> np.ndarray:
     if data is None and isinstance(cell, dict) and cell.get("path"):
         data = (root / cell["path"]).read_bytes()
     if data is None:
-        raise ValueError("an image cell holds neither bytes nor a path")
+        raise FrameDataError("an image cell holds neither bytes nor a path")
     image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     if image is None:
-        raise ValueError("an image cell is not a decodable image")
+        raise FrameDataError("an image cell is not a decodable image")
     return image
 
 
@@ -363,7 +388,8 @@ def read_frames(
     """Yield ``(frame_index, rgb)`` for each requested frame, rgb uint8 (H, W, 3) resized to ``size`` (H, W).
 
     Video cameras are decoded in batches of :data:`DECODE_BATCH` frames; image cameras are decoded from the
-    parquet's PNG bytes. Any failure becomes an :class:`EpisodeReadError` naming the episode and the file.
+    parquet's PNG bytes. A read or decoding failure (:func:`read_errors`) becomes an :class:`EpisodeReadError`
+    naming the episode and the file; other exceptions are bugs and propagate.
     """
     try:
         if source.kind == "video":
@@ -378,11 +404,9 @@ def read_frames(
             by_index = dict(zip(indices, cells, strict=True))
             root = Path(source.file).parents[2]
             for index in frame_indices:
-                bgr = _decode_png(by_index[index], root, cv2.IMREAD_COLOR)
+                bgr = _decode_png(_frame_cell(by_index, index, source.file), root, cv2.IMREAD_COLOR)
                 yield index, resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size)
-    except EpisodeReadError:
-        raise
-    except Exception as err:  # decoders raise many types (av.error.*, FrameTimestampError, OSError, KeyError ...)
+    except read_errors() as err:
         raise EpisodeReadError(source.episode_index, source.file, f"{type(err).__name__}: {_first_line(err)}") from err
 
 
@@ -397,13 +421,14 @@ def read_depth(source: EpisodeSource, frame_indices: Sequence[int], size: tuple[
     depth = source.depth
     if depth is None:
         raise R2CError(f"camera {source.camera} has no depth feature.")
+    if depth.kind == "video":
+        import torch
+        from lerobot.configs.video import DepthEncoderConfig
+        from lerobot.datasets.depth_utils import dequantize_depth
+
+        config = DepthEncoderConfig.from_video_info(depth.video_info)
     try:
         if depth.kind == "video":
-            import torch
-            from lerobot.configs.video import DepthEncoderConfig
-            from lerobot.datasets.depth_utils import dequantize_depth
-
-            config = DepthEncoderConfig.from_video_info(depth.video_info)
             # Quantisation clips to [depth_min, depth_max]: a stored 0 (no depth) comes back as depth_min and
             # anything beyond the range as depth_max; neither is a real surface, so both become invalid (0).
             clip_lo, clip_hi = config.depth_min * 1.001 + 1e-6, config.depth_max * 0.999
@@ -428,14 +453,14 @@ def read_depth(source: EpisodeSource, frame_indices: Sequence[int], size: tuple[
             by_index = dict(zip(indices, cells, strict=True))
             root = Path(depth.file).parents[2]
             scale = 0.001 if depth.stored_unit == "mm" else 1.0
-            out = [
-                _decode_png(by_index[i], root, cv2.IMREAD_UNCHANGED).astype(np.float32).squeeze() * scale
-                for i in frame_indices
-            ]
+            cells = [_frame_cell(by_index, i, depth.file) for i in frame_indices]
+            out = [_decode_png(c, root, cv2.IMREAD_UNCHANGED).astype(np.float32).squeeze() * scale for c in cells]
         frames = np.stack(out).astype(np.float32)
-    except Exception as err:
+    except read_errors() as err:
         raise EpisodeReadError(source.episode_index, depth.file, f"{type(err).__name__}: {_first_line(err)}") from err
     frames[~np.isfinite(frames) | (frames <= 0)] = 0.0
+    # Image depth stored in millimetres without a recorded unit reads as metres a thousand times too far.
+    warn_if_not_metres(frames, f"depth {depth.key}")
     if size is not None and tuple(frames.shape[1:]) != tuple(size):
         frames = np.stack([resize(f, size, cv2.INTER_NEAREST) for f in frames])
     return frames
@@ -448,8 +473,18 @@ def read_intrinsics(source: EpisodeSource, frame_indices: Sequence[int]) -> np.n
     try:
         indices, cells = _read_parquet_column(source.data_file, source.intrinsics_key, source.episode_index)
         by_index = dict(zip(indices, cells, strict=True))
-        return np.stack([np.asarray(by_index[i], dtype=np.float64).reshape(3, 3) for i in frame_indices])
-    except Exception as err:
+        out = []
+        for i in frame_indices:
+            cell = _frame_cell(by_index, i, source.data_file)
+            try:
+                k = np.asarray(cell, dtype=np.float64)
+            except (TypeError, ValueError) as err:  # a cell that holds no numbers
+                raise FrameDataError(f"frame {i} has intrinsics that are not numbers ({err})") from err
+            if k.size != 9:
+                raise FrameDataError(f"frame {i} has {k.size} intrinsics values, not 9")
+            out.append(k.reshape(3, 3))
+        return np.stack(out)
+    except read_errors() as err:
         raise EpisodeReadError(
             source.episode_index, source.data_file, f"{type(err).__name__}: {_first_line(err)}"
         ) from err

@@ -5,8 +5,13 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from r2c.atomic import check_output_folder, replaced_folder
 from r2c.errors import R2CError
+
+if TYPE_CHECKING:
+    from r2c.evaluation.shiftset import ShiftSet
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,21 +33,52 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _no_views(shiftset: ShiftSet, path: Path, family: str | None, displacements: list[float] | None) -> R2CError:
+    """The sentence for filters that leave nothing: what was asked for, and what the set does hold."""
+    if family is None and displacements is None:
+        return R2CError(f"the camera-shift set {path} holds no views.")
+    if family is not None and family not in {str(it["family"]) for it in shiftset.manifest["items"]}:
+        return R2CError(f"the camera-shift set {path} has no family '{family}'; it holds {shiftset.holdings()}.")
+    asked = ", ".join(f"{d:g}" for d in displacements or [])
+    which = f"{family} views" if family is not None else "views"
+    return R2CError(
+        f"the camera-shift set {path} holds no {which} at {asked} m (--displacements matches within 1 mm); "
+        f"it holds {shiftset.holdings(family)}."
+    )
+
+
+def _check_out(out: Path) -> None:
+    """Refuse, before any work, an --out that cannot be a folder or that holds anything but eval results (the
+    results replace the whole folder)."""
+    from r2c.evaluation.evaluate import RESULT_NAMES
+
+    check_output_folder(out)
+    if out.is_dir():
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in RESULT_NAMES and not p.name.startswith("."))
+        if foreign:
+            raise R2CError(
+                f"--out {out} holds files that are not eval results ({', '.join(foreign[:3])}); the results "
+                "replace the whole folder, so choose an empty or new folder or an earlier eval's --out."
+            )
+
+
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    out = args.out or Path("outputs") / "eval" / args.shiftset.name
+    _check_out(out)
     from r2c.evaluation.evaluate import evaluate, write_reports
     from r2c.evaluation.shiftset import ShiftSet
     from r2c.runtime.restorer import Restorer
 
     shiftset = ShiftSet(args.shiftset, family=args.family, displacements=args.displacements)
     if len(shiftset) == 0:
-        raise R2CError(f"the camera-shift set {args.shiftset} holds no views.")
-    if args.model is not None and not args.model.is_file():
-        raise R2CError(f"model file {args.model} does not exist.")
+        raise _no_views(shiftset, args.shiftset, args.family, args.displacements)
     restorer = Restorer(args.model, threads=args.threads) if args.model is not None else None
-    out = args.out or Path("outputs") / "eval" / args.shiftset.name
-    rows = evaluate(shiftset, restorer, out, grids_per_group=args.grids)
-    write_reports(rows, out)
+    # Written into a fresh sibling folder that replaces --out only when everything is written: a failed run
+    # leaves the previous results whole, never a mix of two runs.
+    with replaced_folder(out) as staging:
+        rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids)
+        write_reports(rows, staging)
     print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")
     return 0

@@ -28,6 +28,8 @@ from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
 
 METHODS = ("raw", "rerender", "telea", "ref-fill", "r2c", "r2c-unrelated", "r2c-noref")
+# Everything a results folder holds (evaluate + write_reports); `r2c eval` replaces only folders made of these.
+RESULT_NAMES = frozenset({"views.csv", "summary.csv", "summary.md", "metrics.png", "grids"})
 TELEA_RADIUS = 3
 
 

@@ -143,6 +143,23 @@ class ShiftSet:
     def __len__(self) -> int:
         return len(self.items)
 
+    def holdings(self, family: str | None = None) -> str:
+        """What the whole set holds (filters ignored), for messages: each family with its displacements (m),
+        e.g. ``"shift at 0.0, 0.1, 0.3 m; orbit at 0.299, 0.314 m"``; only ``family`` when it is in the set."""
+        by_family: dict[str, set[float]] = {}
+        for it in self.manifest["items"]:
+            by_family.setdefault(str(it["family"]), set()).add(round(float(it["displacement"]), 3))
+        if family in by_family:
+            by_family = {family: by_family[family]}
+        parts = []
+        for name, values in by_family.items():
+            ordered = sorted(values)
+            if len(ordered) > 10:  # LIBERO-Plus families: displacements follow from random angles and scales
+                parts.append(f"{name} at {len(ordered)} displacements from {ordered[0]:g} to {ordered[-1]:g} m")
+            else:
+                parts.append(f"{name} at {', '.join(f'{v:g}' for v in ordered)} m")
+        return "; ".join(parts) or "no views at all"
+
     def _nominal(self, scene_id: str) -> tuple[np.ndarray, np.ndarray]:
         if scene_id not in self._nominal_cache:
             folder = self.root / "scenes" / scene_id

@@ -27,6 +27,7 @@ so a robot with a fixed calibration pays for it once.
 from __future__ import annotations
 
 import threading
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -45,6 +46,33 @@ _NEAR = 1e-4
 _FAR = 1e6
 # Which int32 half of an int64 is the high word.
 _HIGH = 1 if np.little_endian else 0
+# A median valid depth beyond this (metres) is implausible for a robot's camera: most likely millimetres passed
+# as float metres, which would otherwise be re-rendered silently as a scene a kilometre away.
+IMPLAUSIBLE_DEPTH_M = 20.0
+
+
+class DepthUnitWarning(UserWarning):
+    """Depth values that look like millimetres (or another unit) where metres are expected."""
+
+
+def warn_if_not_metres(depth: np.ndarray, what: str = "depth", stacklevel: int = 1) -> None:
+    """Warn (:class:`DepthUnitWarning`, one sentence) when the median valid depth of ``depth`` (float, any shape
+    whose last two axes are H, W; metres expected) exceeds :data:`IMPLAUSIBLE_DEPTH_M`.
+
+    Looks at every 8th row and column only (a median of a few thousand values: microseconds), and ignores
+    invalid pixels (NaN, inf, <= 0) as :func:`reproject` does. The message is the same on every call, so Python's
+    default filter shows it once per calling line instead of once per frame. ``stacklevel`` counts from the
+    caller (1: the line that calls this function).
+    """
+    sample = np.asarray(depth)[..., ::8, ::8]
+    valid = sample[np.isfinite(sample) & (sample > 0)]
+    if valid.size and float(np.median(valid)) > IMPLAUSIBLE_DEPTH_M:
+        warnings.warn(
+            f"{what} has a median valid value beyond {IMPLAUSIBLE_DEPTH_M:g} m, implausible for a camera: it must be "
+            "in metres (divide millimetres by 1000).",
+            DepthUnitWarning,
+            stacklevel=stacklevel + 1,
+        )
 
 
 @dataclass(frozen=True)
@@ -124,6 +152,8 @@ def _check_images(rgb: object, depth: object) -> tuple[np.ndarray, np.ndarray]:
         depth = depth[:, :, 0]
     if depth.shape != rgb.shape[:2]:
         raise R2CError(f"depth has shape {depth.shape} but rgb is {rgb.shape[:2]}; they must be aligned (H, W).")
+    if rgb.shape[0] < 1 or rgb.shape[1] < 1:
+        raise R2CError(f"rgb is empty ({rgb.shape[0]}x{rgb.shape[1]}); a source image needs at least one pixel.")
     if max(rgb.shape[:2]) >= 2**15:
         raise R2CError(f"source image {rgb.shape[0]}x{rgb.shape[1]} is too large to re-render (max 32767 a side).")
     return np.ascontiguousarray(rgb), np.ascontiguousarray(depth, dtype=np.float32)
@@ -385,9 +415,13 @@ def reproject(
         (H', W') in metres (0 where invalid) and ``filled`` bool (H', W').
 
     Raises:
-        R2CError: on a wrong shape, dtype or non-finite/non-rigid calibration.
+        R2CError: on an empty image, a wrong shape, dtype or non-finite/non-rigid calibration.
+
+    Warns:
+        DepthUnitWarning: when the median valid depth is beyond 20 m (millimetres passed as metres?).
     """
     rgb, depth = _check_images(rgb, depth)
+    warn_if_not_metres(depth, stacklevel=2)
     k_src = _check_intrinsics("K_src", K_src)
     k_dst = _check_intrinsics("K_dst", K_dst)
     pose = _check_pose(T_dst_src)

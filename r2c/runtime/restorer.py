@@ -97,6 +97,8 @@ class Restorer:
         import onnxruntime as ort  # a runtime dependency, imported here so `import r2c.runtime` stays light
 
         path = Path(onnx_path)
+        if path.is_dir():
+            raise R2CError(f"ONNX model {path} is a folder; give the .onnx file (r2c export onnx writes one).")
         if not path.is_file():
             raise R2CError(f"ONNX model {path} does not exist (make one with r2c export onnx).")
         if threads is not None and threads < 1:
