@@ -225,3 +225,21 @@ def test_blend_spreads_the_offset_and_keeps_the_suffix_velocity() -> None:
     np.testing.assert_array_equal(blend(current, suffix, 0), suffix)
     with pytest.raises(ETCAInputError):
         blend(np.zeros(3), suffix, 2)
+
+
+@pytest.mark.parametrize("anchor", [None, np.zeros(3)])
+def test_blend_of_an_empty_suffix_is_empty_not_an_index_error(anchor: np.ndarray | None) -> None:
+    out = blend(np.ones(3), np.zeros((0, 3)), 5, anchor=anchor)
+    assert out.shape == (0, 3)
+    with pytest.raises(ETCAInputError, match="suffix"):
+        blend(np.ones(3), np.zeros((0, 4)), 5)  # an empty suffix of the wrong width is still refused
+
+
+def test_blend_columns_leave_the_other_columns_as_planned() -> None:
+    suffix = np.concatenate([np.zeros((6, 2)), np.ones((6, 1))], axis=1)  # arm joints 0-1, gripper column 2
+    current = np.array([0.3, -0.3, 0.0])  # the gripper was open; the new chunk closes it
+    out = blend(current, suffix, 4, columns=(0, 1))
+    np.testing.assert_array_equal(out[:, 2], 1.0)  # the gripper switches at once, never a fraction
+    np.testing.assert_allclose(out[0, :2], 0.8 * current[:2])
+    with pytest.raises(ETCAInputError, match="columns"):
+        blend(current, suffix, 4, columns=(0, 3))

@@ -9,7 +9,10 @@
   follow the current segment with a position-dependent speed profile and stop at the via-point, where the
   chunk holds until the task reports the via-point reached. When the observed state does not yet commit to
   a side of the detour, the policy picks the side at random (a bimodal policy); once the arm is on one
-  side it follows that side.
+  side it follows that side. Two optional keywords condition a call on the chunk being executed, for the
+  executor's ``rtc`` and ``rollout`` baselines: ``leftover``/``delay`` (RTC's guided inpainting: reproduce
+  the ``delay`` committed rows, continue from the last of them, and keep the side the leftover is on) and
+  ``state`` (VLASH: plan from a state rolled forward instead of the observed one).
 - :class:`FixedLatency` and :class:`JitteredLatency` (lognormal with a heavy-tail mixture).
 
 Everything is seeded and deterministic. numpy only.
@@ -166,7 +169,14 @@ class PolicyConfig:
 
 
 class ViaPointPolicy:
-    """observation dict (``state`` (J,), ``phase`` int) -> chunk (N, J + 1): arm targets + gripper."""
+    """observation dict (``state`` (J,), ``phase`` int) -> chunk (N, J + 1): arm targets + gripper.
+
+    Call as ``policy(observation)``, ``policy(observation, state=q)`` (plan from ``q`` (J,) instead of the
+    observed state: the chunk's row 0 is ``q``) or ``policy(observation, leftover=rows, delay=d)`` (``rows``
+    (L, J + 1) the old chunk's rows still to run, the first ``d`` of which run during inference: the chunk is
+    ``[observed state, rows[:d], plan from rows[d - 1] ...]``, and an uncommitted plan takes the side the
+    leftover rows are on, as RTC's guidance towards the old chunk does).
+    """
 
     def __init__(self, task: Task, config: PolicyConfig, rng: np.random.Generator) -> None:
         self.task, self.config, self._rng = task, config, rng
@@ -185,11 +195,35 @@ class ViaPointPolicy:
         return np.minimum(c.cruise, np.minimum(np.sqrt(c.start_speed**2 + 2 * c.accel * np.maximum(s, 0.0)),
                                                np.sqrt(2 * c.accel * np.maximum(length - s, 0.0))))  # fmt: skip
 
-    def __call__(self, observation: dict[str, Any]) -> np.ndarray:
+    def __call__(
+        self,
+        observation: dict[str, Any],
+        state: np.ndarray | None = None,
+        leftover: np.ndarray | None = None,
+        delay: int = 0,
+    ) -> np.ndarray:
+        observed = np.asarray(observation["state"], dtype=np.float64)
+        p = int(observation["phase"])
+        if leftover is None or delay <= 0:
+            return self._plan(observed if state is None else np.asarray(state, dtype=np.float64), p, None)
+        rows = np.asarray(leftover, dtype=np.float64)
+        delay = min(int(delay), rows.shape[0], self.config.chunk_len - 2)
+        plan = self._plan(rows[delay - 1, :-1], p, rows[:, :-1])
+        head = np.concatenate([observed, plan[:1, -1]])[None]
+        return np.concatenate([head, rows[:delay], plan[1:]])[: self.config.chunk_len]
+
+    def _side_of(self, rows: np.ndarray, p: int) -> int:
+        """The detour side (+1/-1) that rows of segment ``p`` are committed to, or 0."""
+        a, u, length = self._segment(p)
+        s = np.clip((rows - a) @ u, 0.0, length)
+        lateral = (rows - a - s[:, None] * u) @ self.task.normals[p]
+        i = int(np.argmax(np.abs(lateral)))
+        return 0 if abs(lateral[i]) <= self.config.commit else (1 if lateral[i] > 0 else -1)
+
+    def _plan(self, q: np.ndarray, p: int, guide: np.ndarray | None) -> np.ndarray:
+        """A chunk from state ``q`` (J,) in phase ``p``; ``guide`` (L, J): rows whose side an open choice keeps."""
         c = self.config
         self.calls += 1
-        q = np.asarray(observation["state"], dtype=np.float64)
-        p = int(observation["phase"])
         n_via = len(self.task.via)
         out = np.empty((c.chunk_len, q.size + 1))
         if p >= n_via:
@@ -202,7 +236,13 @@ class ViaPointPolicy:
         fork = self.task.config.fork * length
         lateral = float((q - a - s0 * u) @ normal)
         committed = abs(lateral) > c.commit
-        mode = (1 if lateral > 0 else -1) if committed else (-1 if self._rng.random() < c.mode_prob else 1)
+        guided = self._side_of(guide, p) if guide is not None and not committed else 0
+        if committed:
+            mode = 1 if lateral > 0 else -1
+        elif guided:
+            mode = guided
+        else:
+            mode = -1 if self._rng.random() < c.mode_prob else 1
         if p in self._last_mode and self._last_mode[p] != mode:
             self.mode_flips += 1
         self._last_mode[p] = mode

@@ -8,6 +8,13 @@ Metrics per episode: completion time (s; capped at ``--max-duration`` when the t
 time (s, control steps with no command), the largest per-step command change (rad, max over arm joints) in
 the first ``blend_steps + 1`` steps after each switch, backtracking events (switches after which the true arm
 moves back against its previous direction by more than 5 mrad within 0.5 s), and chunk rejections.
+
+Seeds: ETCA's defaults were chosen on the tuning seed (:data:`TUNE_SEED`); figures are reported on the
+report seed (:data:`REPORT_SEED`, the default), whose episodes were never looked at while tuning. An
+episode is the stream ``SeedSequence([seed, episode])``, so the two seeds share no episode.
+
+``--grid`` runs every method under each condition of :data:`GRID` (latency x jitter x tracking lag x
+bimodality) and prints one row per condition, so where each method wins can be read off one table.
 """
 
 from __future__ import annotations
@@ -37,7 +44,17 @@ from r2c.errors import R2CError
 from r2c.runtime.etca import ETCAConfig
 from r2c.runtime.executor import METHODS, AsyncExecutor, ExecutorConfig, SimClock
 
-DEFAULT_METHODS = ("sync", "naive", "skip", "skip_merge", "skip_blend", "rtc", "etca")
+DEFAULT_METHODS = ("sync", "naive", "skip", "skip_merge", "skip_blend", "rtc", "rollout", "etca")
+TUNE_SEED = 0  # ETCA's defaults were chosen on episodes of this seed only
+REPORT_SEED = 1  # figures in docs/etca.md: episodes never used for tuning
+GRID: dict[str, tuple[float, ...]] = {
+    "latency_ms": (244.0, 478.0),
+    "jitter": (0.0, 0.5),
+    "lag_s": (0.03, 0.1, 0.2),
+    "mode_prob": (0.5, 0.0),
+}
+"""Conditions of ``--grid`` (every combination): the paper's two latencies, fixed or lognormal with stalls,
+a stiff / default / soft arm, a bimodal or a unimodal policy."""
 BACKTRACK_TOL = 0.005  # rad
 BACKTRACK_HORIZON_S = 0.5
 MIN_SPEED = 0.05  # rad/s: slower arms have no direction to backtrack against
@@ -52,7 +69,7 @@ class BenchConfig:
     tail_prob: float = 0.05
     tail_scale: float = 2.5
     episodes: int = 20
-    seed: int = 0
+    seed: int = REPORT_SEED
     max_duration_s: float = 60.0
     replan_steps: int = 10
     mode_prob: float = 0.5
@@ -201,9 +218,11 @@ def run_benchmark(cfg: BenchConfig, methods: Sequence[str] = DEFAULT_METHODS) ->
 
 def format_table(report: dict[str, Any]) -> str:
     s = report["setting"]
+    seed_note = " (the tuning seed)" if s["seed"] == TUNE_SEED else ""
     head = (
-        f"latency {s['latency_ms']:.0f} ms, jitter sigma {s['jitter_sigma']}, {s['episodes']} episodes, "
-        f"seed {s['seed']}, mode_prob {s['mode_prob']}; jump tolerance {s['jump_tolerance_rad']:.3f} rad"
+        f"latency {s['latency_ms']:.0f} ms, jitter sigma {s['jitter_sigma']}, tracking lag {s['tracking_lag_s']} s, "
+        f"{s['episodes']} episodes, seed {s['seed']}{seed_note}, mode_prob {s['mode_prob']}; "
+        f"jump tolerance {s['jump_tolerance_rad']:.3f} rad"
     )
     cols = f"{'method':<11} {'complete s':>16} {'idle s':>15} {'vs sync':>14} {'max jump':>9} {'>tol':>5} "
     cols += f"{'backtr.':>7} {'reject':>7} {'success':>7}"
@@ -219,6 +238,75 @@ def format_table(report: dict[str, Any]) -> str:
             f" {e['success_rate']:7.0%}"
         )
     lines.append("vs sync = completion / idle time reduction against sync (paired episodes).")
+    return "\n".join(lines)
+
+
+def grid_configs(base: BenchConfig, grid: dict[str, tuple[float, ...]] = GRID) -> list[BenchConfig]:
+    """Every combination of the ``grid`` axes (see :data:`GRID`) applied to ``base``."""
+    out = []
+    for mode_prob in grid["mode_prob"]:
+        for latency in grid["latency_ms"]:
+            for jitter in grid["jitter"]:
+                for lag in grid["lag_s"]:
+                    arm = replace(base.arm, kp=1.0 / lag)
+                    out.append(replace(base, latency_ms=latency, jitter=jitter, mode_prob=mode_prob, arm=arm))
+    return out
+
+
+def run_grid(
+    base: BenchConfig, methods: Sequence[str] = DEFAULT_METHODS, grid: dict[str, tuple[float, ...]] = GRID
+) -> dict[str, Any]:
+    """:func:`run_benchmark` under every condition of :func:`grid_configs` (``grid``: its axes).
+
+    Returns ``{"methods": ..., "conditions": [report, ...]}`` where ``methods`` is the condition closest to
+    ``base`` (same latency, jitter, lag and bimodality if the grid holds it, else the first).
+    """
+    reports = [run_benchmark(cfg, methods) for cfg in grid_configs(base, grid)]
+    key = (base.latency_ms, base.jitter, round(1.0 / base.arm.kp, 6), base.mode_prob)
+    main_report = next(
+        (r for r in reports if _condition_key(r["setting"]) == key),
+        reports[0],
+    )
+    return {"methods": main_report["methods"], "setting": main_report["setting"], "conditions": reports}
+
+
+def _condition_key(s: dict[str, Any]) -> tuple[float, float, float, float]:
+    return (s["latency_ms"], s["jitter_sigma"], round(s["tracking_lag_s"], 6), s["mode_prob"])
+
+
+def format_grid(grid: dict[str, Any]) -> str:
+    """One row per condition: completion s and largest jump per method, ETCA's rejection rate, and the winners.
+
+    ``smooth`` is the fastest method with no episode over the jump tolerance (``-`` if none).
+    """
+    reports = grid["conditions"]
+    methods = list(reports[0]["methods"])
+    s0 = reports[0]["setting"]
+    cond_w = 24
+    head = f"{'latency/jitter/lag/modes':<{cond_w}}" + "".join(f" {m:>13}" for m in methods)
+    head += f" {'etca rej':>8} {'fastest':>10} {'smooth':>10}"
+    lines = [
+        f"r2c bench etca --grid: {s0['episodes']} episodes per cell, seed {s0['seed']}; cell = completion s / "
+        f"largest jump rad (* = some episode over the {s0['jump_tolerance_rad']:.3f} rad tolerance)",
+        head,
+        "-" * len(head),
+    ]
+    for r in reports:
+        s, e = r["setting"], r["methods"]
+        cond = (
+            f"{s['latency_ms']:.0f}ms {'fixed' if s['jitter_sigma'] == 0 else 'jit' + str(s['jitter_sigma'])} "
+            f"{s['tracking_lag_s']:g}s {'bimodal' if s['mode_prob'] > 0 else 'unimodal'}"
+        )
+        cells = "".join(
+            f" {e[m]['completion_s']:6.2f}/{e[m]['max_jump']:.3f}{'*' if e[m]['jumps_over_tol'] else ' '}"
+            for m in methods
+        )
+        asyncs = [m for m in methods if m != "sync"] or methods
+        fastest = min(asyncs, key=lambda m: e[m]["completion_s"])
+        smooth = [m for m in methods if e[m]["jumps_over_tol"] == 0]
+        best_smooth = min(smooth, key=lambda m: e[m]["completion_s"]) if smooth else "-"
+        rej = f"{e['etca']['rejection_rate']:8.1%}" if "etca" in e else f"{'-':>8}"
+        lines.append(f"{cond:<{cond_w}}{cells} {rej} {fastest:>10} {best_smooth:>10}")
     return "\n".join(lines)
 
 
@@ -264,12 +352,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tail-prob", type=float, default=0.05, help="with --jitter: chance of a stall")
     p.add_argument("--tail-scale", type=float, default=2.5, help="with --jitter: latency multiplier of a stall")
     p.add_argument("--episodes", type=int, default=20, help="paired episodes per method")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=REPORT_SEED,
+        help=f"episode seed: {REPORT_SEED} = the report seed (default), {TUNE_SEED} = the seed ETCA was tuned on",
+    )
     p.add_argument("--methods", default=",".join(DEFAULT_METHODS), help=f"comma list of: {', '.join(METHODS)}")
     p.add_argument("--mode-prob", type=float, default=0.5, help="chance an uncommitted plan picks the 2nd side")
     p.add_argument("--replan-steps", type=int, default=10, help="commands per chunk before the next observation")
     p.add_argument("--max-duration", type=float, default=60.0, help="episode time limit (s)")
     p.add_argument("--lag-s", type=float, default=0.1, help="tracking lag time constant of the arm (s)")
+    p.add_argument(
+        "--grid",
+        action="store_true",
+        help="run every condition of latency (244, 478 ms) x jitter (0, 0.5) x lag (0.03, 0.1, 0.2 s) x "
+        "mode-prob (0.5, 0) and print one row per condition (the other options still apply)",
+    )
     d = ETCAConfig()
     g = p.add_argument_group("ETCA settings (defaults: ETCAConfig)")
     g.add_argument("--lambda-time", type=float, default=d.lambda_time, help="time-prior weight per index")
@@ -315,13 +414,17 @@ def main(argv: Sequence[str]) -> int:
             blend_steps=args.blend_steps,
         ),
     )
-    report = run_benchmark(cfg, methods)
-    print(format_table(report))
+    if args.grid:
+        report = run_grid(cfg, methods)
+        print(format_grid(report))
+    else:
+        report = run_benchmark(cfg, methods)
+        print(format_table(report))
     if args.json:
         atomic_write_json(args.json, report)
         print(f"wrote {args.json}")
     if args.plot:
-        write_plot(report, args.plot)
+        write_plot(report, args.plot)  # with --grid: the condition closest to the other options
         print(f"wrote {args.plot}")
     return 0
 
@@ -332,4 +435,17 @@ if __name__ == "__main__":  # pragma: no cover
     sys.exit(main(sys.argv[1:]))
 
 
-__all__ = ["BenchConfig", "EpisodeResult", "format_table", "main", "run_benchmark", "run_episode"]
+__all__ = [
+    "GRID",
+    "REPORT_SEED",
+    "TUNE_SEED",
+    "BenchConfig",
+    "EpisodeResult",
+    "format_grid",
+    "format_table",
+    "grid_configs",
+    "main",
+    "run_benchmark",
+    "run_episode",
+    "run_grid",
+]

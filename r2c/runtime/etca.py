@@ -31,7 +31,8 @@ class ETCAConfig:
     """Settings of :class:`ETCA`. Distances are 2-norms over the arm joints, in radians.
 
     Defaults come from ``r2c bench etca`` (30 Hz, 50-step chunks, 7-joint arm with 0.1 s tracking lag and
-    1 mrad encoder noise); see docs/etca.md for the sweep that chose them.
+    1 mrad encoder noise), chosen on its tuning seed only (``--seed 0``; figures are reported on seed 1);
+    see docs/etca.md for the sweep that chose them.
 
     Attributes:
         arm_joints: chunk columns that are arm joints compared with the measured states. ``None``: the first
@@ -307,7 +308,13 @@ class ETCA:
         return result(True, k_best, f"matched k={k_best} (path {d_path[best]:.4f}, end {d_end[best]:.4f})")
 
 
-def blend(current: np.ndarray, suffix: np.ndarray, steps: int, anchor: np.ndarray | None = None) -> np.ndarray:
+def blend(
+    current: np.ndarray,
+    suffix: np.ndarray,
+    steps: int,
+    anchor: np.ndarray | None = None,
+    columns: Sequence[int] | None = None,
+) -> np.ndarray:
     """Start ``suffix`` from ``current`` and remove the offset linearly over ``steps`` rows.
 
     The offset is ``current - anchor``, where ``anchor`` is the chunk row just before the suffix (``chunk[k*]``,
@@ -318,28 +325,40 @@ def blend(current: np.ndarray, suffix: np.ndarray, steps: int, anchor: np.ndarra
 
     Args:
         current: (J',) the command being executed now.
-        suffix: (R, J') the rows to execute next (``chunk[k* + 1:]``).
+        suffix: (R, J') the rows to execute next (``chunk[k* + 1:]``); ``R = 0`` gives an empty (0, J') result.
         steps: blend length in rows (0 = no blending).
         anchor: (J',) ``chunk[k*]``; ``None``: ``suffix[0]`` (then the first row steps from ``current``
             towards ``suffix[0]`` by ``1 / (steps + 1)`` of the gap).
+        columns: the columns to blend (the arm joints); the others are taken from ``suffix`` unchanged, so
+            a discrete command such as a gripper switches at once instead of passing through fractions.
+            ``None``: every column.
 
     Returns:
         (R, J') float64 array (a new array; inputs are not modified).
     """
     current = np.asarray(current, dtype=np.float64)
     suffix = np.asarray(suffix, dtype=np.float64)
-    ref = suffix[0] if anchor is None or suffix.shape[0] == 0 else np.asarray(anchor, dtype=np.float64)
-    if suffix.ndim != 2 or current.shape != suffix.shape[1:] or (suffix.shape[0] and ref.shape != current.shape):
+    if suffix.ndim != 2 or current.shape != suffix.shape[1:]:
         raise ETCAInputError(
-            f"blend: current and anchor must be (J',) and suffix (R, J'), got {current.shape} and {suffix.shape}."
+            f"blend: current must be (J',) and suffix (R, J'), got {current.shape} and {suffix.shape}."
         )
+    if anchor is not None:
+        ref = np.asarray(anchor, dtype=np.float64)
+        if ref.shape != current.shape:
+            raise ETCAInputError(f"blend: anchor must be (J',) like current {current.shape}, got {ref.shape}.")
     if steps < 0:
         raise ETCAInputError(f"blend: steps must be >= 0, got {steps}.")
+    cols = np.arange(current.size) if columns is None else np.asarray(columns, dtype=np.int64).reshape(-1)
+    if cols.size and (cols.min() < 0 or cols.max() >= current.size):
+        raise ETCAInputError(f"blend: columns {tuple(cols.tolist())} must lie in [0, {current.size - 1}].")
     out = suffix.copy()
     n = min(steps, suffix.shape[0])
-    if n:
-        w = 1.0 - (np.arange(1, n + 1) / (steps + 1.0))
-        out[:n] += w[:, None] * (current - ref)[None, :]
+    if n == 0:  # nothing to blend (no steps, or an empty suffix)
+        return out
+    if anchor is None:
+        ref = suffix[0]
+    w = 1.0 - (np.arange(1, n + 1) / (steps + 1.0))
+    out[:n, cols] += w[:, None] * (current[cols] - ref[cols])[None, :]
     return out
 
 

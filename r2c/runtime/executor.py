@@ -12,10 +12,22 @@ Index convention (shared with :mod:`r2c.runtime.etca`): ``chunk[0]`` is the plan
 capture step and ``chunk[i]`` the plan ``i`` steps later, so after ``k`` commands executed since capture
 the time-consistent next command is ``chunk[k + 1]`` (LeRobot's async client: steps at or before the last
 executed one are dropped).
+
+Two baselines condition the policy call on the chunk being executed, through keyword arguments (a policy used
+with them must accept these keywords; the others call ``policy(observation)``):
+
+- ``rtc``: ``policy(observation, leftover=rows, delay=d)``; ``rows`` (L, J') are the rows of the current chunk
+  still to run at capture (the first is the command sent at the capture step) and the first ``d`` of them run
+  while inference does, so the new chunk must reproduce them as its rows ``1..d`` and continue from
+  ``rows[d - 1]`` (what RTC's guided inpainting does); the executor freezes those rows.
+- ``rollout``: ``policy(observation, state=q)``; ``q`` (J,) is the arm state the robot is expected to have when
+  the chunk arrives (the command ``d`` steps ahead in the current chunk), and the chunk's row 0 is the plan at
+  that moment (VLASH's future-state conditioning).
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections import deque
@@ -35,7 +47,10 @@ METHODS: dict[str, str] = {
     "skip": "time-based skip (LeRobot async client): drop rows at or before the executed count",
     "skip_merge": "time-based skip + LeRobot weighted_average merge (old*w + new*(1-w) on overlaps)",
     "skip_blend": "time-based skip + the same short blend ETCA uses (ablation: index by time)",
-    "rtc": "RTC-style prefix freezing: finish d committed old steps, then new[d+1:], d=ceil(max latency*fps)",
+    "rtc": "RTC-style: the chunk is planned to continue the d committed old rows (d=ceil(max latency*fps)), "
+    "which are finished first",
+    "rollout": "VLASH-style state rollout: the policy plans from the state the current chunk reaches after the "
+    "expected latency (d=ceil(mean latency*fps)); its rows then follow by time",
     "etca": "ETCA: resume after the prefix matching the measured trajectory, blend; reject on mismatch",
 }
 
@@ -126,12 +141,13 @@ class InferenceWorker:
     def busy(self) -> bool:
         return self._future is not None
 
-    def submit(self, observation: Any) -> None:
+    def submit(self, observation: Any, **conditioning: Any) -> None:
+        """Start ``policy(observation, **conditioning)`` in the worker thread."""
         if self._future is not None:
             raise R2CError("InferenceWorker: a request is already in flight.")
         self._submitted = self._clock.now()
         self._due = None if self._latency is None else self._submitted + float(self._latency())
-        self._future = self._pool.submit(self._policy, observation)
+        self._future = self._pool.submit(self._policy, observation, **conditioning)
 
     def poll(self) -> tuple[np.ndarray, float] | None:
         """The finished chunk and its measured latency in seconds, or ``None`` if not ready yet."""
@@ -161,9 +177,12 @@ class ExecutorConfig:
         fps: control rate, Hz.
         replan_steps: commands executed from a chunk before the next observation is captured (sync: then
             it waits; async: inference starts while the chunk keeps running).
-        blend_steps: blend length for ``etca`` and ``skip_blend``; ``None``: ``etca.blend_steps``.
+        blend_steps: blend length for ``etca`` and ``skip_blend``; ``None``: ``etca.blend_steps``. Only the arm
+            joints are blended (``etca.arm_joints``, or the first ``J`` columns for ``J`` measured joints);
+            the other columns (a gripper) come from the new chunk unchanged.
         merge_old_weight: weight of the old action on overlaps for ``skip_merge`` (LeRobot default 0.3).
-        rtc_latency_window: how many recent latencies ``rtc`` takes the maximum over (LeRobot: 100).
+        rtc_latency_window: how many recent latencies ``rtc`` takes the maximum over (LeRobot: 100) and
+            ``rollout`` the mean over.
         etca: ETCA settings.
     """
 
@@ -262,6 +281,12 @@ class AsyncExecutor:
         self._policy, self._latency, self._done = policy, latency, done
         self._etca = ETCA(self.config.etca)
         self._blend_steps = self.config.etca.blend_steps if self.config.blend_steps is None else self.config.blend_steps
+        needs = _CONDITIONING.get(self.config.method, ())
+        if needs and not _accepts(policy, needs):
+            raise R2CError(
+                f"method '{self.config.method}' calls the policy with the keyword(s) {', '.join(needs)}; "
+                "this policy does not accept them (see r2c.runtime.executor)."
+            )
 
     # ----------------------------------------------------------------------------------------- the loop
     def run(self, max_duration_s: float) -> ExecutionLog:
@@ -276,8 +301,11 @@ class AsyncExecutor:
         self._exec_since_capture = 0
         self._recording: list[np.ndarray] | None = None
         self._force_request = True
-        self._pending: tuple[np.ndarray, int] | None = None  # rtc: (chunk, commit step)
+        # rtc / rollout: (chunk, executed count k at which its rows start, offset): next row chunk[k - offset + 1]
+        self._pending: tuple[np.ndarray, int, int] | None = None
         self._commit = 0
+        self._frozen = np.zeros((0, 0))
+        self._arm_cols: np.ndarray | None = None
         self._latencies: deque[float] = deque(maxlen=cfg.rtc_latency_window)
         self._switches: list[int] = []
         self._arrivals: list[Arrival] = []
@@ -291,6 +319,8 @@ class AsyncExecutor:
         try:
             for tick in range(n_max):
                 q = np.asarray(self.robot.read_joints(), dtype=np.float64)
+                if self._arm_cols is None:
+                    self._arm_cols = self._arm_columns(q.shape[0])
                 measured.append(q)
                 if self._recording is not None:
                     self._recording.append(q)
@@ -300,9 +330,9 @@ class AsyncExecutor:
                 if self._pending is not None and (
                     self._exec_since_capture >= self._pending[1] or self._remaining() == 0
                 ):
-                    chunk, _ = self._pending
+                    chunk, _, offset = self._pending
                     self._pending = None
-                    self._switch(tick, chunk[self._exec_since_capture + 1 :])
+                    self._switch(tick, chunk[max(self._exec_since_capture - offset, 0) + 1 :])
                 if self._should_request(worker):
                     self._capture(worker, q)
                 cmd = self._pop()
@@ -372,9 +402,21 @@ class AsyncExecutor:
 
     def _capture(self, worker: InferenceWorker, q: np.ndarray) -> None:
         observation = self.robot.observe()
-        if self.config.method == "rtc":
-            self._commit = math.ceil(max(self._latencies, default=0.0) * self.config.fps - 1e-9)
-        worker.submit(observation)
+        method, fps = self.config.method, self.config.fps
+        left = self._queue[self._qpos :]
+        conditioning: dict[str, Any] = {}
+        if method == "rtc":  # d rows of the current chunk run during inference: commit to them
+            d = math.ceil(max(self._latencies, default=0.0) * fps - 1e-9)
+            self._commit = min(d, left.shape[0])
+            self._frozen = left[: self._commit].copy()
+            conditioning = {"leftover": left.copy(), "delay": self._commit}
+        elif method == "rollout":  # roll the state forward through the current chunk by the expected latency
+            lat = list(self._latencies)
+            d = math.ceil(float(np.mean(lat)) * fps - 1e-9) if lat else 0
+            self._commit = min(d, left.shape[0])
+            state = left[self._commit - 1][self._arm_cols] if self._commit else q
+            conditioning = {"state": np.array(state, dtype=np.float64)}
+        worker.submit(observation, **conditioning)
         self._recording = [q]
         self._exec_since_capture = 0
         self._force_request = False
@@ -401,12 +443,27 @@ class AsyncExecutor:
         elif method == "skip_blend":
             self._switch(tick, self._blended(chunk, min(k, chunk.shape[0] - 1)))
         elif method == "rtc":
-            if k < self._commit and self._remaining() > 0:
-                self._pending = (chunk, self._commit)
-                record.index = self._commit
-                record.reason = f"rtc: committed d={self._commit}"
+            c = self._commit
+            if c:  # hard-freeze the committed rows: they are executed from the old chunk in any case
+                if chunk.shape[0] < c + 2 or chunk.shape[1] != self._frozen.shape[1]:
+                    raise R2CError(
+                        f"rtc: the policy returned a chunk of shape {chunk.shape}; it must have more than "
+                        f"{c + 1} rows and {self._frozen.shape[1]} columns to continue the committed rows."
+                    )
+                chunk = chunk.copy()
+                chunk[1 : c + 1] = self._frozen
+            record.index, record.reason = max(k, c), f"rtc: committed d={c}"
+            if k < c and self._remaining() > 0:
+                self._pending = (chunk, c, 0)  # finish the committed old rows first
             else:
                 self._switch(tick, chunk[k + 1 :])
+        elif method == "rollout":
+            c = self._commit
+            record.index, record.reason = max(k - c, 0), f"rollout: state rolled {c} steps ahead"
+            if k < c and self._remaining() > 0:
+                self._pending = (chunk, c, c)  # chunk[0] is the plan at executed count c
+            else:
+                self._switch(tick, chunk[k - c + 1 :])
         else:  # etca
             result = self._etca.align(recorded, chunk, float(k))
             record.accepted, record.index, record.reason, record.alignment = (
@@ -431,8 +488,32 @@ class AsyncExecutor:
         return out
 
     def _blended(self, chunk: np.ndarray, index: int) -> np.ndarray:
-        """``chunk[index + 1:]`` started from the last command (offset to ``chunk[index]`` blended out)."""
+        """``chunk[index + 1:]`` started from the last command (arm-joint offset to ``chunk[index]`` blended out)."""
         suffix = chunk[index + 1 :]
         if self._last is None or suffix.shape[0] == 0 or self._last.shape[0] != suffix.shape[1]:
             return suffix
-        return blend(self._last, suffix, self._blend_steps, anchor=chunk[index])
+        cols = self._arm_cols if self._arm_cols is not None else np.arange(suffix.shape[1])
+        cols = cols[cols < suffix.shape[1]]
+        return blend(self._last, suffix, self._blend_steps, anchor=chunk[index], columns=cols)
+
+    def _arm_columns(self, n_measured: int) -> np.ndarray:
+        """Chunk columns that are arm joints: ``etca.arm_joints``, else the first ``n_measured``."""
+        joints = self.config.etca.arm_joints
+        return np.asarray(joints if joints is not None else range(n_measured), dtype=np.int64)
+
+
+_CONDITIONING: dict[str, tuple[str, ...]] = {"rtc": ("leftover", "delay"), "rollout": ("state",)}
+"""The keyword arguments each conditioned method passes to the policy."""
+
+
+def _accepts(policy: Policy, names: tuple[str, ...]) -> bool:
+    """Whether ``policy`` can be called with these keyword arguments (``**kwargs`` counts)."""
+    try:
+        params = inspect.signature(policy).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (a builtin): let the call itself decide
+        return True
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return True
+    keyword = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    named = {p.name for p in params if p.kind in keyword}
+    return set(names) <= named
