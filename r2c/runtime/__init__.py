@@ -27,6 +27,14 @@ _EXPORTS: dict[str, str] = {
     "Calibration": "r2c.runtime.pipeline",
     "RestorePipeline": "r2c.runtime.pipeline",
     "StepResult": "r2c.runtime.pipeline",
+    "ReferenceChoice": "r2c.runtime.reference",
+    "ReferenceScorer": "r2c.runtime.reference",
+    "reference_agreement": "r2c.runtime.reference",
+    "pick_reference": "r2c.runtime.reference",
+    "pick_typical": "r2c.runtime.reference",
+    "load_reference": "r2c.runtime.reference",
+    "save_reference": "r2c.runtime.reference",
+    "load_provenance": "r2c.runtime.reference",
 }
 
 __all__ = list(_EXPORTS)
