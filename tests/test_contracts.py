@@ -114,7 +114,7 @@ def test_documented_signatures() -> None:
     assert VGGPerceptualLoss.__init__ is not torch.nn.Module.__init__
     assert params(PairStore)[:2] == ["path", "split"]
     assert params(reproject)[:6] == ["rgb", "depth", "K_src", "K_dst", "T_dst_src", "dst_size"]
-    assert params(Restorer)[0] == "onnx_path" and params(Restorer.restore)[1:] == ["image"]
+    assert params(Restorer)[0] == "onnx_path" and params(Restorer.restore)[1:] == ["image", "valid", "reference"]
     assert params(ETCA)[0] == "config" and params(ETCA.align)[1:] == ["executed", "chunk", "k_time"]
 
 

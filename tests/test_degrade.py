@@ -137,9 +137,10 @@ def test_look_at_straight_ahead_is_the_identity():
 
 def test_geometric_pairs_are_target_or_black_and_grow_with_severity():
     image, depth, k = _scene()
+    copies = GeometricConfig(keep_resampling=False)
 
     def run(s: float, frame: int):
-        result = degrade_geometric(image, depth, k, pair_rng(0, 0, frame), (s, s), shares=ALWAYS_FULL)
+        result = degrade_geometric(image, depth, k, pair_rng(0, 0, frame), (s, s), copies, shares=ALWAYS_FULL)
         assert result is not None and result.params["degradation"] == "geometric"
         assert (result.image[result.mask] == 0).all()
         np.testing.assert_array_equal(result.image[~result.mask], image[~result.mask])
@@ -151,6 +152,22 @@ def test_geometric_pairs_are_target_or_black_and_grow_with_severity():
     assert means[0] < means[1] < means[2]
     moved = run(0.6, 2)
     assert moved.params["shift_m"] == pytest.approx(0.6 * GeometricConfig().max_shift_m, rel=1e-6)
+
+
+def test_geometric_valid_pixels_carry_the_round_trip_by_default():
+    # What the runtime's valid pixels carry (nearest-pixel resampling, crack-closing copies), not copies of G0:
+    # the same draw differs from the target on some valid pixels, and only there does it differ from the copy.
+    image, depth, k = _scene()
+    kept = degrade_geometric(image, depth, k, pair_rng(0, 0, 5), (0.6, 0.6), shares=ALWAYS_FULL)
+    copied = degrade_geometric(
+        image, depth, k, pair_rng(0, 0, 5), (0.6, 0.6), GeometricConfig(keep_resampling=False), shares=ALWAYS_FULL
+    )
+    assert kept is not None and copied is not None
+    np.testing.assert_array_equal(kept.mask, copied.mask)
+    valid = ~kept.mask
+    changed = (kept.image != image).any(axis=2) & valid
+    assert 0 < changed.sum() < 0.2 * valid.sum()
+    assert (kept.image[kept.mask] == 0).all()
 
 
 def test_geometric_holes_open_at_depth_edges():

@@ -37,7 +37,11 @@ from r2c.data.degrade_geometric import config_record as geometric_record
 from r2c.data.empty_split import empty_split_reason
 from r2c.data.lerobot_source import EpisodeReadError, open_source, sample_frame_indices
 from r2c.data.pair_store import read_png, read_shard_index, shard_complete, shard_dir
+from r2c.data.photometric import PhotometricConfig
+from r2c.data.photometric import config_record as photometric_record
 from r2c.data.preview import pick_evenly, preview_grid
+from r2c.data.references import ReferenceConfig, pick_reference
+from r2c.data.references import config_record as reference_record
 from r2c.data.shard_builder import STREAM_SPLIT, ShardTask
 from r2c.errors import R2CError
 
@@ -72,6 +76,10 @@ class BuildConfig:
     appendix: AppendixConfig = field(default_factory=AppendixConfig)
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     mix_geometric_share: float = 0.5  # with degradation="mix": probability that a pair is geometric
+    photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
+    references: ReferenceConfig = field(default_factory=ReferenceConfig)
+    # Scene label per episode for same-scene references (None: the episode's task in the LeRobot metadata).
+    reference_groups: dict[int, str] | None = None
     preview_pairs: int = 6
     progress: bool = True
 
@@ -96,6 +104,11 @@ class BuildConfig:
             raise R2CError(f"--shard-index must lie in [0, --num-shards), got {self.shard_index} of {self.num_shards}.")
         if self.degradation not in DEGRADATIONS:
             raise R2CError(f"--degradation takes one of {', '.join(DEGRADATIONS)}, got {self.degradation}.")
+        try:
+            self.photometric.validate()
+            self.references.validate()
+        except ValueError as err:
+            raise R2CError(f"invalid build setting: {err}.") from None
 
 
 @dataclass
@@ -165,6 +178,11 @@ def _identity(config: BuildConfig, provenance: dict[str, Any]) -> dict[str, Any]
             if config.degradation != "appendix"
             else {}
         ),
+        "photometric": photometric_record(config.photometric),
+        "references": reference_record(config.references),
+        "reference_groups": None if config.reference_groups is None else {
+            str(k): v for k, v in sorted(config.reference_groups.items())
+        },
     }
 
 
@@ -238,6 +256,8 @@ def build_pairs(config: BuildConfig) -> BuildReport:
     # Episodes without frames make no shard; every machine of a job array sees the same list.
     empty = {e for e in episodes if source.episode_length(e) == 0}
     pair_provenance = {k: provenance[k] for k in ("repo_id", "revision", "camera")}
+    scenes = _episode_scenes(source, config, [e for e in episodes if e not in empty])
+    lengths = {e: source.episode_length(e) for e in scenes}
     tasks: list[ShardTask] = []
     for episode in mine:
         name = shard_name(episode)
@@ -247,6 +267,10 @@ def build_pairs(config: BuildConfig) -> BuildReport:
             report.reused.append(name)
             continue
         frames = sample_frame_indices(source.episode_length(episode), config.stride, config.max_frames)
+        picks = None
+        if config.references.enabled:
+            picks = tuple(pick_reference(config.seed, episode, f, scenes, lengths, config.references) for f in frames)
+        ref_episodes = sorted({p.episode_index for p in picks or () if p.episode_index is not None})
         tasks.append(
             ShardTask(
                 out=str(out),
@@ -263,6 +287,9 @@ def build_pairs(config: BuildConfig) -> BuildReport:
                 geometric=config.geometric,
                 mix_geometric_share=config.mix_geometric_share,
                 native_size=(int(camera.shape[0]), int(camera.shape[1])),
+                photometric=config.photometric if config.photometric.probability > 0 else None,
+                references=picks,
+                reference_sources=tuple(source.episode_source(e, camera) for e in ref_episodes),
             )
         )
     source.ensure_local([t.source for t in tasks])
@@ -288,6 +315,16 @@ def build_pairs(config: BuildConfig) -> BuildReport:
     _finish(out, [e for e in episodes if e not in empty], splits, identity, provenance, config, report)
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _episode_scenes(source: Any, config: BuildConfig, episodes: Sequence[int]) -> dict[int, str]:
+    """Scene label of each episode that can give references: the user's groups, else the LeRobot task text."""
+    if config.reference_groups is not None:
+        unknown = sorted(set(config.reference_groups) - set(episodes))
+        if unknown:
+            raise R2CError(f"--reference-groups names episode {unknown[0]}, which the dataset does not have.")
+        return {e: config.reference_groups[e] for e in episodes if e in config.reference_groups}
+    return {e: source.episode_task(e) for e in episodes}
 
 
 def _finish(

@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 from r2c.data.build_pairs import DEGRADATIONS, BuildConfig, build_pairs
+from r2c.data.degrade_geometric import GeometricConfig
+from r2c.data.photometric import PhotometricConfig
+from r2c.data.references import ReferenceConfig
 from r2c.errors import R2CError
 
 # The bundled example dataset, found next to the package (an editable install from the repository).
@@ -54,7 +59,29 @@ def _parser() -> argparse.ArgumentParser:
         "camera (needs depth and intrinsics); mix: a per-pair choice between the two; auto (default): mix where "
         "the camera has depth and intrinsics, else appendix",
     )
+    deg.add_argument(
+        "--photometric", type=float, default=PhotometricConfig.probability, metavar="P",
+        help="share of damaged pairs whose valid pixels get a moved camera's exposure, white balance, gamma, blur "
+        "and noise (default %(default)s; 0 disables)",
+    )  # fmt: skip
+    deg.add_argument(
+        "--keep-target-pixels", action="store_true",
+        help="geometric pairs: copy the target into the surviving pixels instead of keeping the round trip's "
+        "resampled values (the first release's pairs; for ablations)",
+    )  # fmt: skip
     deg.add_argument("--seed", type=int, default=0, help="seed of the split and of every pair's degradation")
+    ref = parser.add_argument_group("references (reference-guided R2C)")
+    ref.add_argument(
+        "--reference-shares", type=float, nargs=3, metavar=("SAME", "UNRELATED", "NONE"),
+        default=(ReferenceConfig.same_scene, ReferenceConfig.unrelated, ReferenceConfig.none),
+        help="shares of pairs whose reference is a frame of another episode of the same scene, of an unrelated "
+        "scene, or none (default 0.7 0.15 0.15)",
+    )  # fmt: skip
+    ref.add_argument(
+        "--reference-groups", type=Path, metavar="FILE",
+        help="JSON list of episode lists that show the same scene (default: episodes with the same task text)",
+    )  # fmt: skip
+    ref.add_argument("--no-references", action="store_true", help="make pairs without reference frames")
     out = parser.add_argument_group("output")
     out.add_argument("--out", required=True, type=Path, help="pair store folder (created; reruns resume it)")
     out.add_argument("--val-fraction", type=float, default=0.1, help="share of whole episodes put in val (0.1)")
@@ -69,6 +96,23 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--num-shards", type=int, default=1, help="job arrays: number of machines building one --out")
     run.add_argument("--shard-index", type=int, default=0, help="job arrays: this machine's index in [0, K)")
     return parser
+
+
+def read_reference_groups(path: Path) -> dict[int, str]:
+    """``{episode: group label}`` from a JSON list of episode-index lists (each list = one scene)."""
+    try:
+        groups = json.loads(path.read_text())
+        if not isinstance(groups, list) or not all(isinstance(g, list) for g in groups):
+            raise ValueError("expected a list of lists of episode indices")
+        labels: dict[int, str] = {}
+        for i, group in enumerate(groups):
+            for episode in group:
+                if int(episode) in labels:
+                    raise ValueError(f"episode {int(episode)} is in two groups")
+                labels[int(episode)] = f"group-{i}"
+    except (OSError, ValueError, TypeError) as err:
+        raise R2CError(f"cannot read --reference-groups {path}: {err}.") from None
+    return labels
 
 
 def main(argv: Sequence[str]) -> int:
@@ -90,6 +134,10 @@ def main(argv: Sequence[str]) -> int:
         num_shards=args.num_shards,
         shard_index=args.shard_index,
         degradation=args.degradation,
+        geometric=GeometricConfig(keep_resampling=not args.keep_target_pixels),
+        photometric=replace(PhotometricConfig(), probability=args.photometric),
+        references=ReferenceConfig(not args.no_references, *(float(v) for v in args.reference_shares)),
+        reference_groups=read_reference_groups(args.reference_groups) if args.reference_groups else None,
         progress=True,  # tqdm on stderr; TQDM_DISABLE=1 turns it off
     )
     report = build_pairs(config)

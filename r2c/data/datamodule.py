@@ -3,7 +3,9 @@
 Batches carry uint8 tensors (4x less inter-process traffic than float); the LightningModule converts them to
 float in [0, 1] on its device. A batch is a dict:
 ``input`` uint8 (B, 3, h, w), ``target`` uint8 (B, 3, h, w), ``mask`` bool (B, 1, h, w) True where the input pixel is
-missing, ``index`` int64 (B,) the pair's index in its split (which pairs a process saw, e.g. under DDP).
+missing, ``reference`` uint8 (B, 3, h, w) the pair's reference frame (all zeros where the pair has none), ``index``
+int64 (B,) the pair's index in its split (which pairs a process saw, e.g. under DDP). Crops and flips are the same
+for all images of a pair (the reference is a frame of the same camera).
 """
 
 from __future__ import annotations
@@ -28,6 +30,38 @@ def _chw(image: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(image.transpose(2, 0, 1)))
 
 
+class StoreUnion:
+    """Several pair stores read as one (index order: the stores in the order given), same interface as a split of
+    :class:`PairStore` for :class:`PairDataset`: ``len``, ``[i]``, ``manifest`` (the first store's)."""
+
+    def __init__(self, stores: list[PairStore]) -> None:
+        self.stores = stores
+        self.offsets = np.cumsum([0] + [len(s) for s in stores])
+        self.manifest = stores[0].manifest
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"pair index {index} out of range for {len(self)} pairs")
+        which = int(np.searchsorted(self.offsets, index, side="right")) - 1
+        return self.stores[which][index - int(self.offsets[which])]
+
+
+def open_split(root: str | list[str], split: str) -> PairStore | StoreUnion:
+    """One split of the store ``root``, or of several stores read as one (a list of folders)."""
+    if isinstance(root, str):
+        return PairStore(root, split=split)
+    if not root:
+        raise R2CError("data.root is an empty list; give a pair store folder or a list of them.")
+    stores = [PairStore(r, split=split) for r in root]
+    sizes = {s[0]["input"].shape[:2] for s in stores if len(s)}
+    if len(sizes) > 1:
+        raise R2CError(f"the pair stores of data.root have different frame sizes {sorted(sizes)}; rebuild them at one.")
+    return StoreUnion(stores)
+
+
 class PairDataset(Dataset):
     """One split of a pair store as tensors; optional random square crop and flips (training only).
 
@@ -36,7 +70,9 @@ class PairDataset(Dataset):
     so a seeded run crops identically every time.
     """
 
-    def __init__(self, store: PairStore, crop: int | None = None, hflip: bool = False, vflip: bool = False) -> None:
+    def __init__(
+        self, store: PairStore | StoreUnion, crop: int | None = None, hflip: bool = False, vflip: bool = False
+    ) -> None:
         self.store = store
         self.crop = crop
         self.hflip = hflip
@@ -47,28 +83,32 @@ class PairDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         pair = self.store[index]
-        x, y, m = _chw(pair["input"]), _chw(pair["target"]), _chw(pair["mask"])
+        reference = pair.get("reference")
+        if reference is None:
+            reference = np.zeros_like(pair["input"])
+        images = [_chw(pair["input"]), _chw(pair["target"]), _chw(pair["mask"]), _chw(reference)]
         if self.crop is not None:
-            h, w = x.shape[-2:]
+            h, w = images[0].shape[-2:]
             ch, cw = min(self.crop, h), min(self.crop, w)
             top = int(torch.randint(0, h - ch + 1, ()))
             left = int(torch.randint(0, w - cw + 1, ()))
-            x, y, m = (t[:, top : top + ch, left : left + cw] for t in (x, y, m))
+            images = [t[:, top : top + ch, left : left + cw] for t in images]
         flip_dims = []
         if self.hflip and bool(torch.rand(()) < 0.5):
             flip_dims.append(2)
         if self.vflip and bool(torch.rand(()) < 0.5):
             flip_dims.append(1)
         if flip_dims:
-            x, y, m = (t.flip(flip_dims) for t in (x, y, m))
-        return {"input": x.contiguous(), "target": y.contiguous(), "mask": m.contiguous(), "index": index}
+            images = [t.flip(flip_dims) for t in images]
+        x, y, m, r = (t.contiguous() for t in images)
+        return {"input": x, "target": y, "mask": m, "reference": r, "index": index}
 
 
 class R2CDataModule(L.LightningDataModule):
     """Train/val loaders over ``PairStore(root)`` (split by episode at build time).
 
     Args:
-        root: the pair store folder (``r2c build-pairs --out``).
+        root: the pair store folder (``r2c build-pairs --out``), or a list of them trained on as one.
         crop_size: side of the random training crops in pixels (clamped to the frame size, with a warning).
         batch_size: training batch size per process (the global batch is this times the number of processes).
         val_batch_size: validation batch size (whole frames; a store's frames share one size).
@@ -80,7 +120,7 @@ class R2CDataModule(L.LightningDataModule):
 
     def __init__(
         self,
-        root: str = "datasets/examples-pairs",
+        root: str | list[str] = "datasets/examples-pairs",
         crop_size: int = 128,
         batch_size: int = 8,
         val_batch_size: int = 4,
@@ -108,7 +148,7 @@ class R2CDataModule(L.LightningDataModule):
         """Open the store and check both splits; raises R2CError (missing, incomplete or empty store)."""
         if self.train_set is not None:
             return
-        train, val = PairStore(self.root, split="train"), PairStore(self.root, split="val")
+        train, val = open_split(self.root, "train"), open_split(self.root, "val")
         for split, pairs in (("train", train), ("val", val)):
             if len(pairs) == 0:  # say why, from the manifest (the fix depends on it)
                 m = train.manifest

@@ -6,8 +6,10 @@ frame's 3D points). G0 is re-rendered into it with the runtime's own :func:`r2c.
 re-render (with its depth) is re-rendered back into the original camera. What survives the round trip is
 exactly what the runtime's re-render would show of a view that moved that far: real disocclusions (surfaces
 the virtual camera did not see), cracks (where it saw the scene from farther or more obliquely) and out-of-view
-regions, in the pixel grid of G0. As in the appendix degradation, surviving pixels keep G0's values (so the
-input stays pixel-aligned with the target) and missing ones are black.
+regions, in the pixel grid of G0. Missing pixels are black. By default the surviving pixels keep what the round
+trip made of them (``keep_resampling``): nearest-pixel resampling twice, crack-closing copies of neighbours and
+the small misalignments of two reprojections, which is what the runtime's valid pixels carry too. With
+``keep_resampling=False`` they are copies of G0 (the first release's pairs, kept for the ablation).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ class GeometricConfig:
     min_valid_depth: float = 0.05  # frames with less valid depth than this share fall back to the appendix warp
     max_gap: int = 2  # reproject()'s crack closing, as the runtime uses it
     depth_tolerance: float = 0.03
+    keep_resampling: bool = True  # valid pixels carry the round trip's values (False: copies of G0)
 
 
 def valid_depth(depth: np.ndarray) -> np.ndarray:
@@ -122,7 +125,7 @@ def degrade_geometric(
     there = reproject(image, depth, k, k, virtual_cam, (h, w), **options)
     back = reproject(there.image, there.depth, k, k, cam_virtual, (h, w), **options)
     mask = ~back.valid
-    degraded = image.copy()
+    degraded = back.image.copy() if config.keep_resampling else image.copy()
     degraded[mask] = 0
     params.update(
         drawn,

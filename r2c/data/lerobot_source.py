@@ -154,7 +154,8 @@ class LeRobotSource:
         # needed columns once instead.
         table = meta.episodes
         wanted = [
-            c for c in table.column_names if c in ("episode_index", "length") or c.startswith(("data/", "videos/"))
+            c for c in table.column_names
+            if c in ("episode_index", "length", "tasks") or c.startswith(("data/", "videos/"))
         ]
         columns = {c: table[c] for c in wanted}
         self._episodes: dict[int, dict[str, Any]] = {
@@ -220,6 +221,11 @@ class LeRobotSource:
 
     def episode_length(self, episode_index: int) -> int:
         return int(self._episodes[episode_index]["length"])
+
+    def episode_task(self, episode_index: int) -> str:
+        """The episode's task text(s) from the LeRobot metadata, joined with " | " ("" when none is recorded)."""
+        tasks = self._episodes[episode_index].get("tasks") or []
+        return " | ".join(str(t) for t in (tasks if isinstance(tasks, list | tuple) else [tasks]))
 
     def _data_file(self, row: dict[str, Any]) -> str:
         rel = self.meta.data_path.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])

@@ -5,6 +5,7 @@ Layout of a store ``DIR``::
     DIR/manifest.json               written last; the store is complete once it exists
     DIR/shards/<shard>/pairs.json   per-shard metadata, written after the shard's images (completion marker)
     DIR/shards/<shard>/000000.input.png, 000000.target.png, 000000.mask.png, ...
+    DIR/shards/<shard>/000000.reference.png  the pair's reference frame, when it has one (meta ``reference``)
     DIR/preview.png                 input | target | mask grid of a few pairs
     DIR/skipped.json                episodes skipped with --on-error skip (when any)
 
@@ -54,12 +55,15 @@ class Pair:
     target: uint8 (H, W, 3) RGB, the original frame G0.
     mask: bool (H, W), True where the input pixel is missing.
     meta: JSON-serialisable provenance and degradation parameters.
+    reference: uint8 (H, W, 3) RGB, a frame of the same camera at another moment (see r2c.data.references),
+        or None.
     """
 
     input: np.ndarray
     target: np.ndarray
     mask: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    reference: np.ndarray | None = None
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -133,11 +137,10 @@ class ShardWriter:
 
     def add(self, pair: Pair) -> None:
         stem = f"{len(self.rows):06d}"
-        for kind, image in (
-            ("input", pair.input),
-            ("target", pair.target),
-            ("mask", pair.mask.astype(np.uint8) * 255),
-        ):
+        images = [("input", pair.input), ("target", pair.target), ("mask", pair.mask.astype(np.uint8) * 255)]
+        if pair.reference is not None:
+            images.append(("reference", pair.reference))
+        for kind, image in images:
             path = self.folder / f"{stem}.{kind}.png"
             # No fsync per image: close() makes the whole shard durable at once (one syncfs).
             atomic_write_bytes(path, encode_png(image), fsync=False)
@@ -195,9 +198,10 @@ class PairStore:
     """Read access to a built pair store.
 
     ``store[i]`` is a dict with ``input`` (uint8 HxWx3), ``target`` (uint8 HxWx3), ``mask`` (bool HxW, True where
-    the input pixel is missing) and ``meta`` (dict with ``split``, ``episode_index``, ``frame_index``, ``seed`` and
-    the degradation parameters, plus the dataset provenance of the manifest: ``repo_id``, ``root``,
-    ``revision``, ``camera``). ``split`` restricts the store to ``"train"`` or ``"val"`` pairs.
+    the input pixel is missing), ``reference`` (uint8 HxWx3 or None: the pair's reference frame) and ``meta``
+    (dict with ``split``, ``episode_index``, ``frame_index``, ``seed``, ``reference`` and the degradation
+    parameters, plus the dataset provenance of the manifest: ``repo_id``, ``root``, ``revision``,
+    ``camera``). ``split`` restricts the store to ``"train"`` or ``"val"`` pairs.
     """
 
     def __init__(self, path: str | Path, split: str | None = None) -> None:
@@ -238,10 +242,13 @@ class PairStore:
         return [{**self._provenance, **row} for _, row in self._items]
 
     def paths(self, index: int) -> dict[str, Path]:
-        """Paths of the three PNG files of pair ``index``."""
+        """Paths of the PNG files of pair ``index`` (input, target, mask, and reference when it has one)."""
         shard, row = self._items[index]
         folder = shard_dir(self.root, shard)
-        return {kind: folder / f"{row['file']}.{kind}.png" for kind in ("input", "target", "mask")}
+        kinds = ["input", "target", "mask"]
+        if (row.get("reference") or {}).get("kind", "none") != "none":
+            kinds.append("reference")
+        return {kind: folder / f"{row['file']}.{kind}.png" for kind in kinds}
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         if not -len(self) <= index < len(self):
@@ -252,5 +259,6 @@ class PairStore:
             "input": read_png(paths["input"], color=True),
             "target": read_png(paths["target"], color=True),
             "mask": read_png(paths["mask"], color=False) > 127,
+            "reference": read_png(paths["reference"], color=True) if "reference" in paths else None,
             "meta": {**self._provenance, **self._items[index][1]},
         }

@@ -16,12 +16,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from r2c.data.degrade import AppendixConfig, Degradation, degrade_appendix, pair_rng
 from r2c.data.degrade_geometric import GeometricConfig, degrade_geometric
 from r2c.data.lerobot_source import (
     DECODE_BATCH,
+    EpisodeReadError,
     EpisodeSource,
     read_depth,
     read_frames,
@@ -29,11 +31,15 @@ from r2c.data.lerobot_source import (
     scale_intrinsics,
 )
 from r2c.data.pair_store import Pair, ShardWriter, shard_dir
+from r2c.data.photometric import PhotometricConfig, apply_photometric
+from r2c.data.references import ReferencePick
 
 # RNG streams (the fourth seed word) kept apart so adding a draw in one place never shifts another.
 STREAM_DEGRADE = 0
 STREAM_SPLIT = 1
 STREAM_CHOICE = 2
+# 3 is STREAM_REFERENCE (r2c.data.references, where the reference choice is drawn).
+STREAM_PHOTOMETRIC = 4
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,9 @@ class ShardTask:
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     mix_geometric_share: float = 0.5
     native_size: tuple[int, int] | None = None  # the camera's stored (H, W): what the intrinsics refer to
+    photometric: PhotometricConfig | None = None  # camera colour/sensor differences on the input's valid pixels
+    references: tuple[ReferencePick, ...] | None = None  # one per frame of frame_indices, or None (no references)
+    reference_sources: tuple[EpisodeSource, ...] = ()  # the episodes the references come from
 
 
 # Worker process state ---------------------------------------------------------------------------------------
@@ -137,6 +146,38 @@ def degrade_pair(
     return degrade_appendix(target, rng, task.severity, task.appendix)
 
 
+def read_references(task: ShardTask) -> dict[tuple[int, int], np.ndarray]:
+    """The reference frames of a shard, ``{(episode, frame): uint8 (H, W, 3)}`` at the task's output size.
+
+    A reference episode that cannot be read gives no frames (its pairs are written without a reference and say
+    why); the shard's own episode is what decides whether the shard is built or skipped.
+    """
+    if not task.references:
+        return {}
+    sources = {s.episode_index: s for s in task.reference_sources}
+    wanted: dict[int, set[int]] = {}
+    for pick in task.references:
+        if pick.episode_index is not None and pick.frame_index is not None:
+            wanted.setdefault(pick.episode_index, set()).add(pick.frame_index)
+    frames: dict[tuple[int, int], np.ndarray] = {}
+    for episode, indices in sorted(wanted.items()):
+        try:
+            for frame_index, rgb in read_frames(sources[episode], sorted(indices), task.size):
+                frames[(episode, frame_index)] = rgb
+        except EpisodeReadError:
+            continue
+    return frames
+
+
+def _camera_effects(task: ShardTask, frame_index: int, result: Degradation) -> Degradation:
+    """Photometric/sensor differences on the valid pixels of a damaged pair (clean pairs stay exact copies)."""
+    if task.photometric is None or result.params.get("kind") == "clean":
+        return result
+    rng = pair_rng(task.seed, task.source.episode_index, frame_index, STREAM_PHOTOMETRIC)
+    image, params = apply_photometric(result.image, ~result.mask, rng, task.photometric)
+    return Degradation(image, result.mask, {**result.params, **params})
+
+
 def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Build one episode's shard and return its manifest entry (name, count, episode_index, split).
 
@@ -154,8 +195,17 @@ def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) 
     source = task.source
     pending = 0
     try:
+        references = read_references(task)
+        picks = dict(zip(task.frame_indices, task.references or (), strict=False))
         for frame_index, target, depth, k in _frames_with_geometry(task):
-            result = degrade_pair(task, frame_index, target, depth, k)
+            result = _camera_effects(task, frame_index, degrade_pair(task, frame_index, target, depth, k))
+            pick = picks.get(frame_index)
+            reference = None if pick is None else references.get((pick.episode_index, pick.frame_index))
+            ref_record = None if pick is None else pick.record()
+            if ref_record is not None and reference is None and pick.kind != "none":
+                ref_record.update(kind="none", error=f"episode {pick.episode_index} could not be read")
+            if reference is not None and reference.shape != target.shape:
+                reference = cv2.resize(reference, target.shape[1::-1], interpolation=cv2.INTER_AREA)
             meta = {
                 "split": task.split,
                 "episode_index": source.episode_index,
@@ -165,8 +215,9 @@ def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) 
                 "rng": [task.seed, source.episode_index, int(frame_index)],
                 **task.provenance,
                 **result.params,
+                **({"reference": ref_record} if ref_record is not None else {}),
             }
-            writer.add(Pair(result.image, target, result.mask, meta))
+            writer.add(Pair(result.image, target, result.mask, meta, reference))
             pending += 1
             if pending >= 4:
                 report(pending)

@@ -105,17 +105,20 @@ def _provenance(raw: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
         for line in text.splitlines():  # the run name, without a YAML dependency here
             if line.startswith("name:"):
                 recipe["name"] = line.split(":", 1)[1].split("#")[0].strip().strip("'\"") or None
-    store: dict[str, Any] | None = None
-    root = data.get("root")
-    if isinstance(root, str):
-        manifest = _read_json(Path(root) / "manifest.json")
-        store = {"root": root, "found": manifest is not None}
+    stores = []
+    roots = data.get("root")
+    for root in [roots] if isinstance(roots, str) else roots if isinstance(roots, list) else []:
+        manifest = _read_json(Path(str(root)) / "manifest.json")
+        entry: dict[str, Any] = {"root": root, "found": manifest is not None}
         if manifest is not None:
-            store.update(
+            entry.update(
                 num_pairs=manifest.get("num_pairs"),
                 source=_json_safe(manifest.get("source")),
                 build=_json_safe(manifest.get("build")),
             )
+        stores.append(entry)
+    # One store keeps the first release's shape (a dict); several (data.root as a list) are a list.
+    store: dict[str, Any] | list[dict[str, Any]] | None = stores[0] if len(stores) == 1 else stores or None
     return {
         "recipe": recipe,
         "training": {
@@ -174,8 +177,8 @@ class _HalfNet:
                 super().__init__()
                 self.net = inner
 
-            def forward(self, x: torch.Tensor) -> torch.Tensor:
-                return self.net(x.half()).float()
+            def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+                return self.net(*(t.half() for t in inputs)).float()
 
         half = copy.deepcopy(net).half()
         for module in list(half.modules()):
@@ -185,10 +188,28 @@ class _HalfNet:
         return HalfWrapper(half).eval()
 
 
-def _export_bytes(model: Any, opset: int) -> bytes:
+# Graph input names per model input (the image keeps the first release's name, "input").
+GRAPH_INPUTS = {"image": "input", "valid": "valid", "reference": "reference"}
+
+
+def _example_inputs(inputs: Sequence[str], n: int, h: int, w: int, gen: Any = None) -> tuple[Any, ...]:
+    """Seeded example tensors for the graph inputs: image and reference in [0, 1], valid a 0/1 mask."""
+    import torch
+
+    out = []
+    for name in inputs:
+        if name == "valid":
+            out.append((torch.rand(n, 1, h, w, generator=gen) > 0.3).float())
+        else:
+            out.append(torch.rand(n, 3, h, w, generator=gen))
+    return tuple(out)
+
+
+def _export_bytes(model: Any, opset: int, inputs: Sequence[str] = ("image",)) -> bytes:
     import torch
 
     dims = {0: "batch", 2: "height", 3: "width"}
+    names = [GRAPH_INPUTS[i] for i in inputs]
     buffer = io.BytesIO()
     with warnings.catch_warnings():
         # The TorchScript exporter warns that it is deprecated and about traced shape arithmetic; the dynamic
@@ -196,11 +217,11 @@ def _export_bytes(model: Any, opset: int) -> bytes:
         warnings.simplefilter("ignore")
         torch.onnx.export(
             model,
-            (torch.rand(1, 3, 64, 64),),
+            _example_inputs(inputs, 1, 64, 64),
             buffer,
-            input_names=["input"],
+            input_names=names,
             output_names=["output"],
-            dynamic_axes={"input": dims, "output": dims},
+            dynamic_axes={**{name: dims for name in names}, "output": dims},
             opset_version=opset,
             do_constant_folding=True,
             dynamo=False,
@@ -208,7 +229,7 @@ def _export_bytes(model: Any, opset: int) -> bytes:
     return buffer.getvalue()
 
 
-def _compare(onnx_bytes: bytes, net: Any, seed: int = 0) -> dict[str, float]:
+def _compare(onnx_bytes: bytes, net: Any, seed: int = 0, inputs: Sequence[str] = ("image",)) -> dict[str, float]:
     """Largest |ORT - PyTorch fp32| per check size, on seeded random images in [0, 1]."""
     import onnxruntime as ort
     import torch
@@ -219,12 +240,17 @@ def _compare(onnx_bytes: bytes, net: Any, seed: int = 0) -> dict[str, float]:
     gen = torch.Generator().manual_seed(seed)
     errors = {}
     for n, h, w in CHECK_SIZES:
-        x = torch.rand(n, 3, h, w, generator=gen)
+        xs = _example_inputs(inputs, n, h, w, gen)
+        if "reference" in inputs and n > 1:
+            xs[-1][1:] = 0  # also check the "no reference" path (an all-black reference)
         with torch.no_grad():
-            ref = net(x).numpy()
-        (y,) = session.run(None, {"input": x.numpy()})
+            ref = net(*xs).numpy()
+        feed = {GRAPH_INPUTS[name]: x.numpy() for name, x in zip(inputs, xs, strict=True)}
+        (y,) = session.run(None, feed)
         if y.shape != ref.shape:
-            raise R2CError(f"the ONNX graph returned shape {y.shape} for input {tuple(x.shape)}; expected {ref.shape}.")
+            raise R2CError(
+                f"the ONNX graph returned shape {y.shape} for input {tuple(xs[0].shape)}; expected {ref.shape}."
+            )
         errors[f"{n}x3x{h}x{w}"] = float(np.abs(y - ref).max())
     return errors
 
@@ -272,8 +298,9 @@ def export_network(
     torch.manual_seed(0)
     net = net.float().eval()
     config = net.config
-    graph32 = _export_bytes(net, opset)
-    errors = _compare(graph32, net)
+    inputs = tuple(config.inputs)
+    graph32 = _export_bytes(net, opset, inputs)
+    errors = _compare(graph32, net, inputs=inputs)
     worst = max(errors.values())
     if not worst <= FP32_TOLERANCE:  # also catches NaN
         raise R2CError(
@@ -282,8 +309,8 @@ def export_network(
         )
     graph, fp16_errors = graph32, {}
     if fp16:
-        graph = _export_bytes(_HalfNet.build(net), opset)
-        fp16_errors = _compare(graph, net)
+        graph = _export_bytes(_HalfNet.build(net), opset, inputs)
+        fp16_errors = _compare(graph, net, inputs=inputs)
         worst16 = max(fp16_errors.values())
         if not worst16 <= FP16_TOLERANCE:
             raise R2CError(
@@ -305,6 +332,11 @@ def export_network(
         "precision": "fp16" if fp16 else "fp32",
         "input_name": "input",
         "output_name": "output",
+        # What the model takes (r2c.runtime.Restorer.inputs) and the graph input of each; a missing reference
+        # is fed as all zeros (the model was trained with such pairs), a missing valid mask is refused.
+        "inputs": list(inputs),
+        "input_names": {name: GRAPH_INPUTS[name] for name in inputs},
+        "optional_inputs": ["reference"] if "reference" in inputs else [],
         "layout": "NCHW",
         "channels": "RGB",
         "dtype": "float32",

@@ -14,6 +14,15 @@ One addition, off (1) in the published configurations: ``pixel_unshuffle`` s > 1
 channels before ``intro`` and unfolds after ``ending`` (a lossless space-to-depth), so every level runs at 1/s of
 the resolution. On a CPU the full-resolution levels are memory-bound (LayerNorm, gates and layout copies over
 large activations), so s = 2 makes a 224x224 frame ~4x faster at the same parameter count.
+
+Conditioning (``inputs``): besides the re-rendered image, a model may take the re-render's valid mask and a
+reference frame of the training camera (another moment of the same workspace). The holes of the image are then
+filled inside the graph before the network sees it, with the reference where one is given and otherwise with a
+push-pull fill of the valid pixels (mask-weighted averages over a pyramid), and the global residual is added to
+that composite. A fresh network therefore returns the reference-filled (or push-pull-filled) re-render, a much
+better starting point than black holes, and training only has to learn corrections. The extra channels only
+widen ``intro``; every parameter keeps its official name, and :func:`load_image_weights` initialises the image
+path from an official 3-channel checkpoint.
 """
 
 from __future__ import annotations
@@ -110,8 +119,13 @@ class NAFNetConfig:
     dec_blocks: tuple[int, ...] = (1, 1, 1)
     img_channel: int = 3
     pixel_unshuffle: int = 1
+    inputs: tuple[str, ...] = ("image",)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "inputs", tuple(str(i) for i in self.inputs))
+        if self.inputs not in INPUT_SETS:
+            choices = "; ".join(", ".join(i) for i in INPUT_SETS)
+            raise R2CError(f"NAFNet inputs must be one of: {choices}; got {', '.join(self.inputs) or 'none'}.")
         object.__setattr__(self, "enc_blocks", tuple(int(b) for b in self.enc_blocks))
         object.__setattr__(self, "dec_blocks", tuple(int(b) for b in self.dec_blocks))
         if len(self.enc_blocks) != len(self.dec_blocks):
@@ -128,7 +142,18 @@ class NAFNetConfig:
         d = asdict(self)
         d["enc_blocks"] = list(self.enc_blocks)
         d["dec_blocks"] = list(self.dec_blocks)
+        d["inputs"] = list(self.inputs)
         return d
+
+    @property
+    def in_channels(self) -> int:
+        """Channels the network sees per pixel before pixel-unshuffle: image, then mask (1), then reference (3)."""
+        extra = {"image": 0, "valid": 1, "reference": self.img_channel}
+        return self.img_channel + sum(extra[name] for name in self.inputs)
+
+
+# What a model may take, in graph-input order. A reference needs the mask (it fills the holes the mask marks).
+INPUT_SETS: tuple[tuple[str, ...], ...] = (("image",), ("image", "valid"), ("image", "valid", "reference"))
 
 
 # Named configurations. The four published ones are the NAFNet paper's SIDD (denoising) and GoPro (deblurring)
@@ -145,6 +170,9 @@ class NAFNetConfig:
 #   real-time model the runtime ships (export/r2c-fast-libero.onnx).
 # - r2c-fast-l: r2c-fast with a fourth level (blocks (1,1,2,2)/2/(1,1,1,1), 1.76 M): more context and capacity
 #   at about the same CPU cost, because the added level runs at 1/32 of the input resolution.
+# - r2c-fast-mask / r2c-fast-ref (and -l): the same networks taking the re-render's valid mask (image-only R2C
+#   that knows where the holes are, filled in-graph by push-pull) and a reference frame of the training camera
+#   (reference-guided R2C). Only ``intro`` widens: r2c-fast-ref has 0.45 M parameters.
 PRESETS: dict[str, NAFNetConfig] = {
     "sidd-w32": NAFNetConfig(32, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
     "sidd-w64": NAFNetConfig(64, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
@@ -155,6 +183,13 @@ PRESETS: dict[str, NAFNetConfig] = {
     "r2c-tiny": NAFNetConfig(8, (1, 1), 1, (1, 1)),
     "r2c-fast": NAFNetConfig(16, (1, 1, 2), 2, (1, 1, 1), pixel_unshuffle=2),
     "r2c-fast-l": NAFNetConfig(16, (1, 1, 2, 2), 2, (1, 1, 1, 1), pixel_unshuffle=2),
+    "r2c-fast-mask": NAFNetConfig(16, (1, 1, 2), 2, (1, 1, 1), pixel_unshuffle=2, inputs=("image", "valid")),
+    "r2c-fast-ref": NAFNetConfig(
+        16, (1, 1, 2), 2, (1, 1, 1), pixel_unshuffle=2, inputs=("image", "valid", "reference")
+    ),
+    "r2c-fast-l-ref": NAFNetConfig(
+        16, (1, 1, 2, 2), 2, (1, 1, 1, 1), pixel_unshuffle=2, inputs=("image", "valid", "reference")
+    ),
 }
 DEFAULT_PRESET = "r2c-lite"
 
@@ -162,8 +197,12 @@ DEFAULT_PRESET = "r2c-lite"
 class NAFNet(nn.Module):
     """NAFNet image restorer: float (N, C, H, W) -> (N, C, H, W), same size, any H and W.
 
-    Predicts a residual added to the input (global skip), so a fresh network returns its input unchanged. No
-    output clamp: callers clamp to [0, 1] for display and metrics, losses see the raw output.
+    ``forward(image, valid=None, reference=None)``: image float (N, C, H, W) in [0, 1]; valid float (N, 1, H, W),
+    1 where the image pixel was re-rendered (needed when ``config.inputs`` has "valid"); reference float
+    (N, C, H, W), a training-camera frame, all zeros for "no reference" (used when ``inputs`` has "reference").
+    Predicts a residual added to the input (global skip; with a mask, to the in-graph hole fill), so a fresh
+    network returns its (filled) input unchanged. No output clamp: callers clamp to [0, 1] for display and
+    metrics, losses see the raw output.
     """
 
     def __init__(
@@ -174,13 +213,15 @@ class NAFNet(nn.Module):
         dec_blocks: Sequence[int] = (1, 1, 1),
         img_channel: int = 3,
         pixel_unshuffle: int = 1,
+        inputs: Sequence[str] = ("image",),
     ) -> None:
         super().__init__()
         self.config = NAFNetConfig(
-            width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel, int(pixel_unshuffle)
+            width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel, int(pixel_unshuffle),
+            tuple(inputs),
         )
         inner_channels = img_channel * self.config.pixel_unshuffle**2
-        self.intro = nn.Conv2d(inner_channels, width, 3, padding=1, bias=True)
+        self.intro = nn.Conv2d(self.config.in_channels * self.config.pixel_unshuffle**2, width, 3, padding=1)
         self.ending = nn.Conv2d(width, inner_channels, 3, padding=1, bias=True)
         self.encoders = nn.ModuleList()
         self.decoders = nn.ModuleList()
@@ -197,19 +238,27 @@ class NAFNet(nn.Module):
             chan //= 2
             self.decoders.append(nn.Sequential(*[NAFBlock(chan) for _ in range(num)]))
         self.padder_size = self.config.pixel_unshuffle * 2 ** len(self.encoders)
+        if "valid" in self.config.inputs:
+            # A conditioned model starts as exactly its in-graph fill (reference or push-pull) of the holes.
+            nn.init.zeros_(self.ending.weight)
+            nn.init.zeros_(self.ending.bias)
 
     @classmethod
     def from_preset(cls, name: str, **overrides: Any) -> NAFNet:
         """Build a named configuration (see ``PRESETS``), optionally overriding some of its fields."""
         return cls(**resolve_config(name, overrides).to_dict())
 
-    def forward(self, inp: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, inp: torch.Tensor, valid: torch.Tensor | None = None, reference: torch.Tensor | None = None
+    ) -> torch.Tensor:
         h, w = inp.shape[-2:]
-        x_in = self._pad(inp)
         s = self.config.pixel_unshuffle
-        if s > 1:
-            x_in = F.pixel_unshuffle(x_in, s)
-        x = self.intro(x_in)
+        base, extras = self._condition(self._pad(inp), valid, reference)
+        # Each input is unshuffled on its own, so the image path's channels come first in ``intro`` (as in an
+        # official 3-channel model) and the conditioning channels after them.
+        x_in = F.pixel_unshuffle(base, s) if s > 1 else base
+        planes = [x_in] + [F.pixel_unshuffle(e, s) if s > 1 else e for e in extras]
+        x = self.intro(torch.cat(planes, dim=1) if extras else x_in)
         skips = []
         for encoder, down in zip(self.encoders, self.downs, strict=True):
             x = encoder(x)
@@ -223,12 +272,80 @@ class NAFNet(nn.Module):
             x = F.pixel_shuffle(x, s)
         return x[:, :, :h, :w]
 
+    def _condition(
+        self, image: torch.Tensor, valid: torch.Tensor | None, reference: torch.Tensor | None
+    ) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """(the image the residual is added to, the conditioning planes), all padded like ``image``."""
+        wanted = self.config.inputs
+        if "valid" not in wanted:
+            return image, []
+        if valid is None:
+            raise R2CError(f"this NAFNet takes {', '.join(wanted)}; the valid mask was not given.")
+        valid = self._pad(valid.to(image.dtype))
+        # As many halvings as the padded size allows (the padding multiple's power of two).
+        levels = (self.padder_size & -self.padder_size).bit_length() - 1
+        fill = push_pull_fill(image, valid, levels)
+        if "reference" not in wanted:
+            return image * valid + fill * (1 - valid), [valid]
+        ref = torch.zeros_like(image) if reference is None else self._pad(reference.to(image.dtype))
+        # An all-black reference means "none": such holes get the push-pull fill instead.
+        has_ref = (ref.flatten(1).amax(dim=1) > 0).to(image.dtype).view(-1, 1, 1, 1)
+        hole_fill = has_ref * ref + (1 - has_ref) * fill
+        return image * valid + hole_fill * (1 - valid), [valid, ref]
+
     def _pad(self, x: torch.Tensor) -> torch.Tensor:
         # Zero padding on the bottom/right like the official check_image_size; (-n) % p is 0 when n fits already.
         h, w = x.shape[-2:]
         pad_h = (-h) % self.padder_size
         pad_w = (-w) % self.padder_size
         return F.pad(x, (0, pad_w, 0, pad_h))
+
+
+def push_pull_fill(image: torch.Tensor, valid: torch.Tensor, levels: int) -> torch.Tensor:
+    """A smooth fill of the invalid pixels from the valid ones: (N, C, H, W), (N, 1, H, W) -> (N, C, H, W).
+
+    Push: mask-weighted 2x2 averages, ``levels`` times (H and W must be multiples of 2**levels, as NAFNet's
+    padding makes them). Pull: from the coarsest level up, every pixel without valid support takes the
+    upsampled coarser value; what no level reaches gets the image's mean valid colour. Convolution-free, so it
+    costs well under a millisecond at 224x224 and exports to plain ONNX pooling, resize and arithmetic ops.
+    """
+    pyramid = [(image * valid, valid)]
+    for _ in range(levels):
+        pyramid.append((F.avg_pool2d(pyramid[-1][0], 2), F.avg_pool2d(pyramid[-1][1], 2)))
+    weighted, weight = pyramid[-1]
+    mean = weighted.sum(dim=(2, 3), keepdim=True) / weight.sum(dim=(2, 3), keepdim=True).clamp_min(1e-6)
+    fill = mean.expand_as(weighted)
+    for i, (weighted, weight) in enumerate(reversed(pyramid)):
+        if i:  # every level is exactly twice the size of the next coarser one
+            fill = F.interpolate(fill, scale_factor=2.0, mode="nearest")
+        known = (weight > 1e-6).to(weighted.dtype)
+        fill = known * weighted / weight.clamp_min(1e-6) + (1 - known) * fill
+    return fill
+
+
+def load_image_weights(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> None:
+    """Initialise ``net`` from an image-only (e.g. official 3-channel) NAFNet state dict of the same layout.
+
+    Every tensor is copied by its official name; ``intro.weight`` fills the image channels and the
+    conditioning channels start at zero, so the result first behaves like the image-only model on the filled
+    input. Raises R2CError when names or shapes do not match.
+    """
+    own = net.state_dict()
+    missing = sorted(set(own) - set(state_dict))
+    unexpected = sorted(set(state_dict) - set(own))
+    if missing or unexpected:
+        raise R2CError(f"the state dict does not fit this NAFNet: missing {missing[:3]}, unexpected {unexpected[:3]}.")
+    merged = {}
+    for name, value in state_dict.items():
+        target = own[name]
+        if name == "intro.weight" and value.shape != target.shape and value.shape[1] <= target.shape[1]:
+            widened = torch.zeros_like(target)
+            widened[:, : value.shape[1]] = value
+            value = widened
+        if value.shape != target.shape:
+            raise R2CError(f"parameter {name} has shape {tuple(value.shape)}, this NAFNet needs {tuple(target.shape)}.")
+        merged[name] = value
+    net.load_state_dict(merged, strict=True)
 
 
 def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides: Mapping[str, Any] | None = None
@@ -256,7 +373,7 @@ def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides
     if unknown:
         raise R2CError(f"unknown NAFNet option(s) {', '.join(unknown)}; valid: preset, {', '.join(sorted(valid))}.")
     merged = {**base, **extra}
-    missing = sorted(valid - set(merged) - {"img_channel", "pixel_unshuffle"})
+    missing = sorted(valid - set(merged) - {"img_channel", "pixel_unshuffle", "inputs"})
     if missing:
         raise R2CError(f"NAFNet configuration without a preset needs {', '.join(missing)}.")
     return NAFNetConfig(**merged)

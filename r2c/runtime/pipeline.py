@@ -1,7 +1,8 @@
 """The robot step: shifted RGB-D + calibration in, restored training-view image out (numpy, OpenCV, ORT only).
 
-    rgb, depth (shifted external camera) --reproject--> training-view re-render (holes black)
+    rgb, depth (shifted external camera) --reproject--> training-view re-render (holes black) + valid mask
                                           --Restorer--> restored training view, fed to the policy
+                      (reference-guided models also get a reference frame of the training camera)
 
 Each stage is timed (wall clock, milliseconds) so a robot can log what the view restoration adds per step.
 """
@@ -106,6 +107,11 @@ class RestorePipeline:
         calibration: the camera geometry (see :class:`Calibration`); replace it with :meth:`set_calibration`.
         max_gap, depth_tolerance: crack closing of :func:`r2c.runtime.reproject`.
         threads: ONNX Runtime intra-op threads when ``restorer`` is a path (None = ORT default).
+        reference: uint8 (H', W', 3) frame of the training camera (e.g. from ``r2c reference``), given to models
+            that take one (``"reference" in restorer.inputs``); None = no reference. Replace it with
+            :meth:`set_reference`.
+
+    The re-render's valid mask is passed to every model that takes one.
     """
 
     def __init__(
@@ -116,6 +122,7 @@ class RestorePipeline:
         max_gap: int = 2,
         depth_tolerance: float = 0.03,
         threads: int | None = None,
+        reference: np.ndarray | None = None,
     ) -> None:
         self.restorer = restorer if isinstance(restorer, Restorer) else Restorer(restorer, threads=threads)
         if not isinstance(calibration, Calibration):
@@ -123,6 +130,17 @@ class RestorePipeline:
         self.calibration = calibration
         self.max_gap = max_gap
         self.depth_tolerance = depth_tolerance
+        self.reference: np.ndarray | None = None
+        self.set_reference(reference)
+
+    def set_reference(self, reference: np.ndarray | None) -> None:
+        """Use ``reference`` (uint8 (H', W', 3) at the calibration's ``dst_size``, or None) from the next step on."""
+        if reference is not None:
+            h, w = self.calibration.dst_size
+            if not isinstance(reference, np.ndarray) or reference.dtype != np.uint8 or reference.shape != (h, w, 3):
+                desc = f"{reference.dtype} {reference.shape}" if isinstance(reference, np.ndarray) else type(reference)
+                raise R2CError(f"the reference must be a uint8 ({h}, {w}, 3) training-camera frame, got {desc}.")
+        self.reference = reference
 
     def set_calibration(self, calibration: Calibration) -> None:
         """Use a new camera geometry from the next step on (e.g. after re-estimating the camera pose)."""
@@ -152,7 +170,7 @@ class RestorePipeline:
         t0 = time.perf_counter()
         rendered = self.rerender(rgb, depth)
         t1 = time.perf_counter()
-        restored = self.restorer.restore(rendered.image)
+        restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=self.reference)
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - t0) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
         return StepResult(image=restored, latency_ms=latency, reprojection=rendered if return_intermediate else None)

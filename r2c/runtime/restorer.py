@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -26,6 +26,7 @@ import numpy as np
 from r2c.errors import R2CError
 
 METADATA_KEY = "r2c"
+KNOWN_INPUTS = ("image", "valid", "reference")
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,9 @@ class ModelInfo:
     preset: NAFNet preset name, or None for a custom architecture.
     precision: "fp32" or "fp16" (the weights and activations inside; the graph's inputs stay float32).
     raw: the whole metadata dict (r2c version, config, recipe, training data provenance, export checks).
+    inputs: what the model takes, among "image", "valid", "reference" (models exported before conditioning
+        existed take the image only). input_names: the graph input of each. optional_inputs: inputs that may be
+        left out (fed as zeros: a reference-guided model was trained with pairs that had none).
     """
 
     input_range: tuple[float, float]
@@ -46,6 +50,9 @@ class ModelInfo:
     preset: str | None
     precision: str
     raw: dict[str, Any]
+    inputs: tuple[str, ...] = ("image",)
+    input_names: dict[str, str] = field(default_factory=lambda: {"image": "input"})
+    optional_inputs: tuple[str, ...] = ()
 
 
 def read_model_info(metadata: dict[str, str], path: str | os.PathLike[str]) -> ModelInfo:
@@ -57,6 +64,10 @@ def read_model_info(metadata: dict[str, str], path: str | os.PathLike[str]) -> M
         raw = json.loads(text)
         low, high = (float(v) for v in raw["input_range"])
         multiple = int(raw["padding_multiple"])
+        inputs = tuple(str(i) for i in raw.get("inputs", ["image"]))
+        names = {str(k): str(v) for k, v in raw.get("input_names", {"image": raw.get("input_name", "input")}).items()}
+        if inputs[:1] != ("image",) or set(inputs) - set(KNOWN_INPUTS) or set(inputs) - set(names):
+            raise ValueError(f"unknown model inputs {list(inputs)}")
         info = ModelInfo(
             input_range=(low, high),
             padding_multiple=multiple,
@@ -64,6 +75,9 @@ def read_model_info(metadata: dict[str, str], path: str | os.PathLike[str]) -> M
             preset=raw.get("preset"),
             precision=str(raw.get("precision", "fp32")),
             raw=raw,
+            inputs=inputs,
+            input_names=names,
+            optional_inputs=tuple(str(i) for i in raw.get("optional_inputs", [])),
         )
     except (ValueError, TypeError, KeyError) as err:
         raise R2CError(f"{path} has unreadable r2c metadata ({err!r}): re-export it with r2c export onnx.") from err
@@ -120,11 +134,22 @@ class Restorer:
         self.path = path
         self.info = read_model_info(self.session.get_modelmeta().custom_metadata_map, path)
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
-        if len(inputs) != 1 or len(outputs) != 1:
-            raise R2CError(f"{path} must have one input and one output, got {len(inputs)} and {len(outputs)}.")
-        self._input, self._output = inputs[0].name, outputs[0].name
-        self._dtype = np.float16 if inputs[0].type == "tensor(float16)" else np.float32
+        graph_names = {i.name for i in inputs}
+        wanted = {self.info.input_names[name] for name in self.info.inputs}
+        if graph_names != wanted or len(outputs) != 1:
+            raise R2CError(
+                f"{path} has graph inputs {sorted(graph_names)} and {len(outputs)} outputs, but its metadata "
+                f"promises inputs {sorted(wanted)} and one output: re-export it with r2c export onnx."
+            )
+        self._output = outputs[0].name
+        image_input = next(i for i in inputs if i.name == self.info.input_names["image"])
+        self._dtype = np.float16 if image_input.type == "tensor(float16)" else np.float32
         self.threads = threads
+
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """What the model takes, among "image", "valid" (the re-render's valid mask) and "reference"."""
+        return self.info.inputs
 
     @property
     def metadata(self) -> dict[str, Any]:
@@ -132,17 +157,59 @@ class Restorer:
         return self.info.raw
 
     # ----- public -----
-    def restore(self, image: np.ndarray) -> np.ndarray:
-        """Restore one image: uint8 (H, W, 3) RGB -> uint8 (H, W, 3) RGB, any H and W >= 1."""
+    def restore(
+        self, image: np.ndarray, valid: np.ndarray | None = None, reference: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Restore one image: uint8 (H, W, 3) RGB -> uint8 (H, W, 3) RGB, any H and W >= 1.
+
+        valid: bool (H, W), True where the re-render has a pixel (``Reprojection.valid``); needed when
+        ``"valid" in self.inputs``, ignored otherwise. reference: uint8 (H, W, 3), a frame of the training camera
+        (another moment of the same workspace); used when ``"reference" in self.inputs``, None = no reference.
+        """
         _check_image(image, "image")
-        return self._run(image[None])[0]
+        conditioning = self._conditioning(image.shape[:2], valid, reference)
+        return self._run(image[None], *(c[None] for c in conditioning))[0]
+
+    def _conditioning(
+        self, size: tuple[int, ...], valid: np.ndarray | None, reference: np.ndarray | None
+    ) -> list[np.ndarray]:
+        """The extra inputs of one image as float32 (C, H, W) planes, checked, in graph order."""
+        h, w = size
+        planes = []
+        if "valid" in self.info.inputs:
+            if valid is None:
+                raise R2CError(
+                    f"{self.path.name} takes the re-render's valid mask: pass valid= (Reprojection.valid)."
+                )
+            if not isinstance(valid, np.ndarray) or valid.shape != (h, w):
+                shape = getattr(valid, "shape", type(valid).__name__)
+                raise R2CError(f"valid must be a bool array of shape ({h}, {w}) like the image, got {shape}.")
+            planes.append(valid.astype(np.float32, copy=False)[None])
+        if "reference" in self.info.inputs:
+            if reference is None:
+                planes.append(np.zeros((3, h, w), np.float32))
+            else:
+                _check_image(reference, "reference")
+                if reference.shape[:2] != (h, w):
+                    raise R2CError(
+                        f"reference is {reference.shape[0]}x{reference.shape[1]} but the image is {h}x{w}; "
+                        "give a frame of the training camera at the re-render's size."
+                    )
+                low, high = self.info.input_range
+                ref = reference.transpose(2, 0, 1).astype(np.float32) * np.float32((high - low) / 255.0) + low
+                # An all-zero reference means "none" in the graph; keep a real black frame distinguishable.
+                planes.append(np.maximum(ref, np.float32(1e-6)))
+        return planes
 
     def restore_batch(self, images: Sequence[np.ndarray] | np.ndarray) -> np.ndarray | list[np.ndarray]:
-        """Restore several images in one graph run per size.
+        """Restore several images in one graph run per size (image-only models; use :meth:`restore` for a model
+        that takes a valid mask or a reference).
 
         ``images``: a uint8 (N, H, W, 3) array, or a sequence of uint8 (H, W, 3) arrays. Returns a uint8
         (N, H, W, 3) array for an array (or a sequence of equal-sized images), else a list in input order.
         """
+        if self.info.inputs != ("image",):
+            raise R2CError(f"{self.path.name} takes {', '.join(self.info.inputs)}: call restore() per image.")
         if isinstance(images, np.ndarray) and images.ndim == 4:
             if images.dtype != np.uint8 or images.shape[-1] != 3 or 0 in images.shape[1:3]:
                 raise R2CError(f"images must be a uint8 (N, H, W, 3) array, got {images.dtype} {images.shape}.")
@@ -163,8 +230,8 @@ class Restorer:
         return [out[i] for i in range(len(items))]
 
     # ----- internals -----
-    def _run(self, batch: np.ndarray) -> np.ndarray:
-        """uint8 (N, H, W, 3) -> uint8 (N, H, W, 3) through the graph."""
+    def _run(self, batch: np.ndarray, *conditioning: np.ndarray) -> np.ndarray:
+        """uint8 (N, H, W, 3) [+ float32 (N, C, H, W) conditioning in graph order] -> uint8 (N, H, W, 3)."""
         n, h, w, _ = batch.shape
         low, high = self.info.input_range
         scale = (high - low) / 255.0
@@ -174,12 +241,14 @@ class Restorer:
             x += np.float32(low)
         m = self.info.padding_multiple
         pad_h, pad_w = (-h) % m, (-w) % m
+        arrays = [x, *conditioning]
         if (pad_h or pad_w) and not self.info.pads_internally:
             # Zero padding on the bottom/right, as NAFNet's own check_image_size does; cropped off below.
-            x = np.pad(x, ((0, 0), (0, 0), (0, pad_h), (0, pad_w)))
+            arrays = [np.pad(a, ((0, 0), (0, 0), (0, pad_h), (0, pad_w))) for a in arrays]
         if self._dtype != np.float32:
-            x = x.astype(self._dtype)
-        (y,) = self.session.run([self._output], {self._input: x})
+            arrays = [a.astype(self._dtype) for a in arrays]
+        names = [self.info.input_names[name] for name in self.info.inputs]
+        (y,) = self.session.run([self._output], dict(zip(names, arrays, strict=True)))
         y = np.asarray(y, dtype=np.float32)[:, :, :h, :w]
         # Back to [0, 255], rounded to the nearest integer and clamped (the network's output is not clamped).
         y -= np.float32(low)

@@ -42,6 +42,7 @@ class R2CModule(L.LightningModule):
         lr, betas, weight_decay: AdamW; lr_min: where the per-step cosine schedule ends (at the run's last step).
         channels_last: use the channels_last memory format; None = on CUDA only (where it is faster).
         grid_images: validation frames shown in the input | output | target grid.
+        lambda_ssim: weight of a 1 - SSIM structure term (0 = the paper's objective).
     """
 
     def __init__(
@@ -61,9 +62,10 @@ class R2CModule(L.LightningModule):
         lr_min: float = 1e-7,
         channels_last: bool | None = None,
         grid_images: int = 4,
+        lambda_ssim: float = 0.0,
     ) -> None:
         super().__init__()
-        if min(lambda_pix, lambda_col, lambda_per, rho) < 0 or lr <= 0 or grid_images < 0:
+        if min(lambda_pix, lambda_col, lambda_per, lambda_ssim, rho) < 0 or lr <= 0 or grid_images < 0:
             raise R2CError("model loss weights (lambda_*, rho) must be >= 0 and model.lr > 0.")
         config = resolve_config(net)
         self.save_hyperparameters()
@@ -108,7 +110,7 @@ class R2CModule(L.LightningModule):
         return R2CLoss(
             lambda_per=hp.lambda_per, lambda_col=hp.lambda_col, lambda_pix=hp.lambda_pix, rho=hp.rho,
             eps=hp.charbonnier_eps, vgg_layers=hp.vgg_layers, vgg_layer_weights=hp.vgg_layer_weights,
-            vgg_weights_path=hp.vgg_weights_path,
+            vgg_weights_path=hp.vgg_weights_path, lambda_ssim=hp.get("lambda_ssim", 0.0),
         )
 
     def setup(self, stage: str) -> None:
@@ -166,14 +168,27 @@ class R2CModule(L.LightningModule):
         return x, y
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """float (N, 3, H, W) in [0, 1] -> restored float (N, 3, H, W), not clamped."""
+        """float (N, 3, H, W) in [0, 1] -> restored float (N, 3, H, W), not clamped (image-only networks)."""
         return self.net(x)
+
+    def restore(self, x: torch.Tensor, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The network on ``x`` (float (N, 3, H, W)) with the batch's conditioning its inputs ask for: the valid
+        mask (1 - ``mask``) and the reference frame (float in [0, 1], zeros = none)."""
+        inputs = self.net.config.inputs
+        if "valid" not in inputs:
+            return self.net(x)
+        valid = (~batch["mask"]).to(x.dtype)
+        if "reference" not in inputs:
+            return self.net(x, valid)
+        fmt = torch.channels_last if self._channels_last else torch.contiguous_format
+        reference = (batch["reference"].to(x.dtype) / 255.0).contiguous(memory_format=fmt)
+        return self.net(x, valid, reference)
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         if self.criterion is None:
             self.criterion = self.build_criterion()
         x, y = self._to_float(batch)
-        parts = self.criterion.parts(self.net(x), y)
+        parts = self.criterion.parts(self.restore(x, batch), y)
         loss = parts["loss"]
         bad = not bool(torch.isfinite(loss))
         if self.trainer.world_size > 1:  # every rank must stop together, or the others hang in all-reduce
@@ -201,7 +216,7 @@ class R2CModule(L.LightningModule):
         # score the weights, not bf16 rounding of the output (and SSIM's Gaussian filter is a convolution autocast
         # would cast too).
         with torch.autocast(device_type=self.device.type, enabled=False):
-            pred = self.net(x.float()).float().clamp(0.0, 1.0)
+            pred = self.restore(x.float(), batch).float().clamp(0.0, 1.0)
             self._update_metrics(x.float(), pred, y.float(), batch["mask"].float())
 
     def _update_metrics(self, x: torch.Tensor, pred: torch.Tensor, y: torch.Tensor, mask: torch.Tensor) -> None:

@@ -1,0 +1,149 @@
+"""Reference-guided and mask-aware R2C: the conditioned NAFNet, its export, the Restorer and the pipeline."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from r2c.errors import R2CError
+from r2c.export.onnx_export import export_network
+from r2c.model import PRESETS, NAFNet, build_nafnet
+from r2c.model.nafnet import NAFNetConfig, load_image_weights, push_pull_fill
+from r2c.runtime import Calibration, RestorePipeline, Restorer
+
+
+def _randomise(net: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen) * 0.2)
+    return net.eval()
+
+
+def _inputs(n: int = 2, h: int = 37, w: int = 53, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(seed)
+    valid = (torch.rand(n, 1, h, w, generator=gen) > 0.35).float()
+    image = torch.rand(n, 3, h, w, generator=gen) * valid
+    reference = torch.rand(n, 3, h, w, generator=gen) * 0.9 + 0.05
+    return image, valid, reference
+
+
+def test_presets_declare_their_inputs() -> None:
+    assert PRESETS["r2c-fast"].inputs == ("image",)
+    assert PRESETS["r2c-fast-mask"].inputs == ("image", "valid")
+    assert PRESETS["r2c-fast-ref"].inputs == ("image", "valid", "reference")
+    with pytest.raises(R2CError, match="inputs must be one of"):
+        NAFNetConfig(inputs=("image", "reference"))  # a reference fills the holes the mask marks: needs the mask
+
+
+def test_fresh_reference_model_is_the_reference_fill() -> None:
+    # Zero-initialised ending: valid pixels come back as they are, holes as the reference; with an all-black
+    # reference ("none") the holes take the push-pull fill instead.
+    net = build_nafnet("r2c-fast-ref").eval()
+    image, valid, reference = _inputs()
+    reference[1] = 0
+    with torch.no_grad():
+        out = net(image, valid, reference)
+    hole = (valid == 0).expand(-1, 3, -1, -1)
+    torch.testing.assert_close(out[~hole], image[~hole])
+    torch.testing.assert_close(out[0][hole[0]], reference[0][hole[0]])
+    filled = push_pull_fill(net._pad(image[1:]), net._pad(valid[1:]), 4)[..., :37, :53]
+    torch.testing.assert_close(out[1][hole[1]], filled[0][hole[1]])
+
+
+def test_conditioning_changes_the_output_and_is_required() -> None:
+    net = _randomise(build_nafnet("r2c-fast-ref"))
+    image, valid, reference = _inputs()
+    with torch.no_grad():
+        a = net(image, valid, reference)
+        b = net(image, valid, reference.flip(-1))
+        c = net(image, valid, None)
+    assert (a - b).abs().max() > 1e-3 and (a - c).abs().max() > 1e-3
+    with pytest.raises(R2CError, match="valid mask was not given"):
+        net(image)
+
+
+def test_push_pull_fills_from_the_nearest_valid_support() -> None:
+    image = torch.zeros(1, 3, 32, 32)
+    image[..., :, :16] = 0.2
+    image[..., :, 16:] = 0.8
+    valid = torch.zeros(1, 1, 32, 32)
+    valid[..., :, 2:4] = 1  # a strip on the dark side
+    valid[..., :, 28:30] = 1  # and one on the bright side
+    fill = push_pull_fill(image * valid, valid, 5)
+    assert torch.all(fill >= 0.2 - 1e-6) and torch.all(fill <= 0.8 + 1e-6)
+    assert float(fill[0, 0, 10, 0]) == pytest.approx(0.2, abs=1e-6)
+    assert float(fill[0, 0, 10, 31]) == pytest.approx(0.8, abs=1e-6)
+    torch.testing.assert_close(fill * valid, image * valid)
+
+
+def test_image_weights_initialise_the_image_path() -> None:
+    # With the conditioning channels' intro weights at zero, a reference model given an all-valid mask computes
+    # exactly what the image-only model it came from computes.
+    source = _randomise(build_nafnet("r2c-fast"))
+    target = build_nafnet("r2c-fast-ref")
+    load_image_weights(target, source.state_dict())
+    image = torch.rand(1, 3, 32, 48)
+    ones = torch.ones(1, 1, 32, 48)
+    with torch.no_grad():
+        torch.testing.assert_close(target.eval()(image, ones, torch.zeros_like(image)), source(image))
+    with pytest.raises(R2CError, match="does not fit"):
+        load_image_weights(target, build_nafnet("r2c-lite").state_dict() | {"extra": torch.zeros(1)})
+
+
+@pytest.fixture(scope="module")
+def ref_onnx(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, NAFNet]:
+    net = _randomise(NAFNet(width=8, enc_blocks=(1, 1), middle_blocks=1, dec_blocks=(1, 1), pixel_unshuffle=2,
+                            inputs=("image", "valid", "reference")))  # fmt: skip
+    out = tmp_path_factory.mktemp("onnx") / "ref.onnx"
+    report = export_network(net, out)
+    assert max(report.errors.values()) < 1e-4
+    assert report.metadata["inputs"] == ["image", "valid", "reference"]
+    return out, net
+
+
+def test_restorer_feeds_the_inputs_the_model_takes(ref_onnx: tuple[Path, NAFNet]) -> None:
+    path, net = ref_onnx
+    restorer = Restorer(path)
+    assert restorer.inputs == ("image", "valid", "reference")
+    rng = np.random.default_rng(0)
+    valid = rng.random((45, 61)) > 0.3
+    image = (rng.random((45, 61, 3)) * 255).astype(np.uint8) * valid[..., None]
+    reference = (rng.random((45, 61, 3)) * 200 + 20).astype(np.uint8)
+    out = restorer.restore(image, valid=valid, reference=reference)
+    with torch.no_grad():
+        expected = net(
+            torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255,
+            torch.from_numpy(valid)[None, None].float(),
+            torch.from_numpy(reference).permute(2, 0, 1)[None].float() / 255,
+        )
+    expected_u8 = (expected.clamp(0, 1)[0].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
+    assert np.abs(out.astype(int) - expected_u8.astype(int)).max() <= 1
+    assert restorer.restore(image, valid=valid).shape == image.shape  # reference optional: "none"
+    with pytest.raises(R2CError, match="valid mask"):
+        restorer.restore(image)
+    with pytest.raises(R2CError, match="reference is 10x10"):
+        restorer.restore(image, valid=valid, reference=reference[:10, :10])
+    with pytest.raises(R2CError, match="restore\\(\\) per image"):
+        restorer.restore_batch([image])
+
+
+def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> None:
+    path, _ = ref_onnx
+    h, w = 40, 48
+    k = np.array([[50.0, 0, (w - 1) / 2], [0, 50.0, (h - 1) / 2], [0, 0, 1]])
+    move = np.eye(4)
+    move[0, 3] = 0.05
+    rng = np.random.default_rng(1)
+    rgb = (rng.random((h, w, 3)) * 255).astype(np.uint8)
+    depth = np.full((h, w), 1.0, np.float32)
+    reference = np.full((h, w, 3), 90, np.uint8)
+    with_ref = RestorePipeline(path, Calibration(k, k, move, (h, w)), reference=reference)
+    without = RestorePipeline(path, Calibration(k, k, move, (h, w)))
+    a, b = with_ref.step(rgb, depth, return_intermediate=True), without.step(rgb, depth)
+    assert (~a.valid).any() and not np.array_equal(a.image, b.image)
+    with pytest.raises(R2CError, match="uint8 \\(40, 48, 3\\)"):
+        with_ref.set_reference(reference[:, :10])
