@@ -1,7 +1,7 @@
 # Image-only recipe with the valid mask: r2c-fast-mask (r2c-fast's layout taking the re-render and its valid
 # mask; the holes are filled in-graph by push-pull before the network, which learns corrections). Same pairs and
 # settings as recipes/fast-ref.yaml (their references are not used); the recipe behind the retrained image-only
-# model. CPU time: ~1.5 h of one core for 12000 steps.
+# model. CPU time: ~70 min of one core for 8000 steps.
 #   r2c train recipes/fast-mask.yaml --trainer.default_root_dir=checkpoints/fast-mask-libero
 name: fast-mask
 log: auto                        # wandb (offline unless logged in) + CSV; CSV only without wandb
@@ -10,7 +10,7 @@ threads: 1                       # one torch thread: 2-core machines run two tra
 trainer:
   accelerator: auto
   devices: 1
-  max_steps: 12000
+  max_steps: 8000                # started at 12000, resumed at step 4000 with --trainer.max_steps=8000
   val_check_interval: 2000       # steps, counted across epochs (check_val_every_n_epoch: null)
   check_val_every_n_epoch: null
   num_sanity_val_steps: 1

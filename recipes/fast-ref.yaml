@@ -10,7 +10,7 @@
 #       --init-states 0-2 --episodes 48 --frames 20 --size 224 224 --seed 12
 #   r2c build-pairs --root datasets/libero224-a --out datasets/pairs224-a --workers 2 --seed 0   (and -b)
 #   r2c train recipes/fast-ref.yaml --trainer.default_root_dir=checkpoints/fast-ref-libero
-# CPU time: ~1.5 h of one core for 12000 steps (batch 8, 128x128 crops, SSIM term on).
+# CPU time: ~70 min of one core for 8000 steps (batch 8, 128x128 crops, SSIM term on) beside a second run.
 name: fast-ref
 log: auto                        # wandb (offline unless logged in) + CSV; CSV only without wandb
 seed_everything: 0
@@ -18,7 +18,7 @@ threads: 1                       # one torch thread: 2-core machines run two tra
 trainer:
   accelerator: auto
   devices: 1
-  max_steps: 12000
+  max_steps: 8000                # started at 12000, resumed at step 4000 with --trainer.max_steps=8000
   val_check_interval: 2000       # steps, counted across epochs (check_val_every_n_epoch: null)
   check_val_every_n_epoch: null
   num_sanity_val_steps: 1

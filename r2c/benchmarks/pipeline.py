@@ -40,6 +40,8 @@ def run(onnx: Path, size: int, repeats: int, threads: int, pose: str) -> dict[st
 
     rgb, depth, k = synthetic_scene(size, size)
     pipe = RestorePipeline(onnx, Calibration(k, k, POSES[pose], (size, size)), threads=threads)
+    if "reference" in pipe.restorer.inputs:
+        pipe.set_reference(rgb)  # the unshifted view stands in for a training-camera frame (same cost)
     for _ in range(3):
         pipe.step(rgb, depth)
     stages: dict[str, list[float]] = {"reproject": [], "restore": [], "total": []}
@@ -50,6 +52,7 @@ def run(onnx: Path, size: int, repeats: int, threads: int, pose: str) -> dict[st
     return {
         "model": str(onnx.name),
         "preset": pipe.restorer.info.preset,
+        "inputs": list(pipe.restorer.inputs),
         "size": size,
         "pose": pose,
         "threads": threads,
