@@ -19,6 +19,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("r2c.export.cli", "export a checkpoint for the runtime (r2c export onnx ...)"),
     "eval": ("r2c.evaluation.cli", "evaluate restoration on a camera-shift set"),
     "reference": ("r2c.data.reference_cli", "pick a reference frame for a live scene from a LeRobot dataset"),
+    "pose": ("r2c.runtime.pose_cli", "the moved camera's pose: print a ChArUco board, solve it from two images"),
     "libero": ("r2c.libero.cli", "LIBERO tools: record demonstrations-like scenes, make camera-shift sets"),
     "bench": ("r2c.benchmarks.cli", "benchmarks that print figures (pairs, models, train, reproject, restore, etca)"),
     "demo": ("r2c.demo", "the main job on the bundled example data"),

@@ -14,6 +14,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "restore": ("r2c.benchmarks.restore", "restoration latency, ONNX Runtime vs PyTorch eager"),
     "pipeline": ("r2c.benchmarks.pipeline", "the full robot step: re-render plus restore"),
     "etca": ("r2c.benchmarks.etca", "asynchronous-execution benchmark: ETCA against its baselines"),
+    "pose": ("r2c.benchmarks.pose", "markerless camera pose against a shift set's ground truth"),
 }
 
 

@@ -35,6 +35,19 @@ _EXPORTS: dict[str, str] = {
     "load_reference": "r2c.runtime.reference",
     "save_reference": "r2c.runtime.reference",
     "load_provenance": "r2c.runtime.reference",
+    "estimate_pose": "r2c.runtime.pose",
+    "PoseEstimate": "r2c.runtime.pose",
+    "PoseEstimator": "r2c.runtime.pose",
+    "PoseConfig": "r2c.runtime.pose",
+    "PoseTracker": "r2c.runtime.pose",
+    "TrackStatus": "r2c.runtime.pose",
+    "TrackStep": "r2c.runtime.pose",
+    "pose_error": "r2c.runtime.pose",
+    "CharucoSpec": "r2c.runtime.charuco",
+    "estimate_pose_charuco": "r2c.runtime.charuco",
+    "board_pose": "r2c.runtime.charuco",
+    "render_board": "r2c.runtime.charuco",
+    "write_board": "r2c.runtime.charuco",
 }
 
 __all__ = list(_EXPORTS)

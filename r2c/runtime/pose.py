@@ -1,0 +1,713 @@
+"""The moved camera's pose from its RGB-D and nominal-view reference frames (markerless; numpy + OpenCV only).
+
+    moved RGB-D ──SIFT──> keypoints lifted to 3D with the moved camera's depth
+    references  ──SIFT──> 2D keypoints in the training camera          ──ratio test──> 3D-2D matches
+    ──PnP-RANSAC (EPnP) + LM, pooled and per reference──> up to three distinct first poses
+    ──direct alignment, coarse to fine: the moved view's pixels, lifted with its depth and moved by the pose,
+      must land on the same grey level in the references (robust Gauss-Newton on the 6 pose parameters);
+      pixels hidden behind another surface at that pose (z-test against the re-render of
+      :func:`r2c.runtime.reproject`), pixels where the references disagree among themselves (what moves in
+      this workspace) and large residuals (what moved since: Tukey weights) do not count──> refined pose
+    ──verification: share of the final re-render's valid pixels whose grey level agrees with the best
+      reference, the fitted pixels, their spread and the covered area──> confidence in [0, 1], ``ok`` or a
+      refusal with its reason
+
+Why align densely after matching: across a large viewpoint change SIFT leaves few, imprecise matches, most of
+them on objects that moved; the direct alignment uses every textured static pixel (the table's grain, walls,
+the robot's base) and so is precise where the first pose is merely close. The same re-render measured against
+the references is the honest check of the result: a wrong pose does not make the re-render look like the
+training view.
+
+Reference frames are fixed on a robot, so their features are computed once (:class:`PoseEstimator`);
+:func:`estimate_pose` keeps a small cache of estimators keyed by the references' bytes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any
+
+import cv2
+import numpy as np
+
+from r2c.errors import R2CError
+from r2c.runtime.reproject import reproject
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """Settings of the markerless estimator (defaults tuned on the shifts-dev224 set, never on held-out views).
+
+    Features: SIFT with ``features`` keypoints and ``contrast_threshold`` on images upsampled ``upsample``
+    times, Lowe ratio ``ratio``. First pose: EPnP RANSAC at ``ransac_px`` (pixels of the training view),
+    ``ransac_iterations``, at least ``min_inliers``; up to ``hypotheses`` distinct first poses are refined.
+    Refinement: ``align_iterations`` Gauss-Newton steps per pyramid level. Acceptance: ``min_confidence``;
+    the photometric agreement counts pixels within ``agree_levels`` 8-bit grey levels.
+    """
+
+    features: int = 4000
+    contrast_threshold: float = 0.01
+    upsample: int = 2
+    ratio: float = 0.75
+    ransac_px: float = 1.5
+    ransac_iterations: int = 1000
+    min_inliers: int = 12
+    hypotheses: int = 3
+    agree_levels: float = 12.0
+    align_iterations: int = 10
+    occlusion_ratio: float = 1.02
+    min_confidence: float = 0.65
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The moved camera's pose and how far to trust it.
+
+    Attributes:
+        T_dst_src: float64 (4, 4), moved (source) camera -> training (destination) camera, metres, as for
+            :func:`r2c.runtime.reproject`. Identity when nothing was found; never use it when ``ok`` is False.
+        ok: True when the estimate passed verification (confidence at least the configured threshold).
+        confidence: float in [0, 1] (see :func:`confidence_from`).
+        reason: one sentence: what was found, or why the estimate was refused.
+        inliers: tracked correspondences that support the final pose.
+        agreement: share of the final re-render's valid pixels that agree with the best reference, [0, 1].
+        coverage: share of the training view covered by the final re-render, [0, 1].
+        details: timings (ms) and per-stage figures, for logs and benchmarks.
+    """
+
+    T_dst_src: np.ndarray
+    ok: bool
+    confidence: float
+    reason: str
+    inliers: int = 0
+    agreement: float = 0.0
+    coverage: float = 0.0
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------------------------- small helpers
+
+
+def _grey(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+def _pose_matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))[0]
+    T[:3, 3] = np.asarray(tvec, np.float64).ravel()
+    return T
+
+
+def _rvec_tvec(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0], T[:3, 3].reshape(3, 1).copy()
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(rotation error in degrees, translation error in metres) between two 4x4 rigid transforms."""
+    d = np.linalg.inv(T_true) @ T_est
+    cos = np.clip((np.trace(d[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+
+
+def _check_rgb(image: object, what: str) -> np.ndarray:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        desc = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
+        raise R2CError(f"{what} must be a uint8 (H, W, 3) RGB image, got {desc}.")
+    return np.ascontiguousarray(image)
+
+
+def _check_k(k: object, what: str) -> np.ndarray:
+    arr = np.asarray(k, dtype=np.float64)
+    if arr.shape != (3, 3) or not np.all(np.isfinite(arr)) or arr[0, 0] <= 0 or arr[1, 1] <= 0:
+        raise R2CError(f"{what} must be a 3x3 pinhole intrinsic matrix with fx, fy > 0.")
+    return arr
+
+
+@dataclass
+class _Features:
+    points: np.ndarray  # float32 (N, 2), pixel coordinates at the original resolution
+    descriptors: np.ndarray  # float32 (N, 128)
+
+
+class _SiftExtractor:
+    def __init__(self, config: PoseConfig) -> None:
+        self.config = config
+        self.sift = cv2.SIFT_create(nfeatures=config.features, contrastThreshold=config.contrast_threshold)
+
+    def __call__(self, grey: np.ndarray, mask: np.ndarray | None = None) -> _Features:
+        s = self.config.upsample
+        big = cv2.resize(grey, None, fx=s, fy=s, interpolation=cv2.INTER_LINEAR) if s != 1 else grey
+        big_mask = None
+        if mask is not None:
+            big_mask = cv2.resize(
+                mask.astype(np.uint8) * 255, (big.shape[1], big.shape[0]), interpolation=cv2.INTER_NEAREST
+            )
+        kps, desc = self.sift.detectAndCompute(big, big_mask)
+        if desc is None or not kps:
+            return _Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
+        pts = np.array([kp.pt for kp in kps], np.float32)
+        # cv2.resize maps pixel centres: original = (upsampled + 0.5) / s - 0.5
+        pts = (pts + 0.5) / s - 0.5
+        return _Features(pts, desc.astype(np.float32))
+
+
+def _lift(
+    points: np.ndarray, depth: np.ndarray, K: np.ndarray, edge_tolerance: float = 0.02
+) -> tuple[np.ndarray, np.ndarray]:
+    """3D points (M, 3) in the camera of ``depth`` for the pixel ``points`` (N, 2) with a reliable depth, and
+    the bool (N,) mask of which. A point is dropped where its 3x3 neighbourhood spans more than
+    ``edge_tolerance`` relative depth (a silhouette: the keypoint may belong to either surface)."""
+    h, w = depth.shape
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+    dmax = cv2.dilate(d, np.ones((3, 3), np.uint8))
+    dmin = cv2.erode(np.where(d > 0, d, np.float32(1e9)).astype(np.float32), np.ones((3, 3), np.uint8))
+    u = np.clip(np.rint(points[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.rint(points[:, 1]).astype(int), 0, h - 1)
+    z = d[v, u]
+    keep = (z > 0) & (dmax[v, u] - dmin[v, u] < edge_tolerance * np.maximum(z, 1e-6))
+    pts = points[keep].astype(np.float64)
+    z = z[keep].astype(np.float64)
+    x = (pts[:, 0] - K[0, 2] - K[0, 1] * (pts[:, 1] - K[1, 2]) / K[1, 1]) / K[0, 0] * z
+    y = (pts[:, 1] - K[1, 2]) / K[1, 1] * z
+    return np.stack([x, y, z], axis=1), keep
+
+
+def _pnp_ransac(
+    obj: np.ndarray, img: np.ndarray, K: np.ndarray, px: float, iterations: int, guess: np.ndarray | None = None
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """EPnP RANSAC then LM on the inliers; (T (4, 4) or None, bool inlier mask (N,))."""
+    n = len(obj)
+    none = np.zeros(n, bool)
+    if n < 6:
+        return None, none
+    obj32 = np.ascontiguousarray(obj, np.float64).reshape(-1, 1, 3)
+    img32 = np.ascontiguousarray(img, np.float64).reshape(-1, 1, 2)
+    try:
+        if guess is not None:
+            rvec, tvec = _rvec_tvec(guess)
+            ok, rvec, tvec, idx = cv2.solvePnPRansac(
+                obj32, img32, K, None, rvec, tvec, useExtrinsicGuess=True, iterationsCount=iterations,
+                reprojectionError=px, confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE,
+            )
+        else:
+            ok, rvec, tvec, idx = cv2.solvePnPRansac(
+                obj32, img32, K, None, iterationsCount=iterations, reprojectionError=px, confidence=0.999,
+                flags=cv2.SOLVEPNP_EPNP,
+            )
+    except cv2.error:
+        return None, none
+    if not ok or idx is None or len(idx) < 6:
+        return None, none
+    mask = np.zeros(n, bool)
+    mask[idx.ravel()] = True
+    with contextlib.suppress(cv2.error):  # LM may refuse a degenerate inlier set: keep the RANSAC pose
+        rvec, tvec = cv2.solvePnPRefineLM(obj32[mask], img32[mask], K, None, rvec, tvec)
+    T = _pose_matrix(rvec, tvec)
+    # Re-score every correspondence with the refined pose: the inliers the final pose actually explains.
+    proj = cv2.projectPoints(obj32, rvec, tvec, K, None)[0].reshape(-1, 2)
+    err = np.linalg.norm(proj - img.reshape(-1, 2), axis=1)
+    z = (obj @ T[:3, :3].T + T[:3, 3])[:, 2]
+    return T, (err < px) & (z > 0)
+
+
+def _spread(points: np.ndarray, size: tuple[int, int], cells: int = 4) -> float:
+    """Share of a ``cells`` x ``cells`` grid over the image that holds at least one of ``points`` (N, 2)."""
+    if len(points) == 0:
+        return 0.0
+    h, w = size
+    cx = np.clip((points[:, 0] / w * cells).astype(int), 0, cells - 1)
+    cy = np.clip((points[:, 1] / h * cells).astype(int), 0, cells - 1)
+    return len(np.unique(cy * cells + cx)) / (cells * cells)
+
+
+def _exp_se3(xi: np.ndarray) -> np.ndarray:
+    """4x4 rigid transform of the twist ``xi`` = (omega, v) (first-order translation is enough for GN steps)."""
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(xi[:3].reshape(3, 1))[0]
+    T[:3, 3] = xi[3:]
+    return T
+
+
+def _textured(grey: np.ndarray, levels_per_px: float = 6.0) -> np.ndarray:
+    """Bool (H, W): pixels whose blurred grey gradient exceeds ``levels_per_px`` 8-bit levels per pixel."""
+    g = cv2.GaussianBlur(grey, (3, 3), 0).astype(np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+    mag = np.hypot(gx, gy)
+    return mag > levels_per_px
+
+
+def _static_masks(greys: list[np.ndarray], levels: float = 16.0, grow: int = 7) -> list[np.ndarray]:
+    """Per reference, uint8 (H, W) 1 where its content agrees with another reference (blurred grey within
+    ``levels``; disagreement grown by ``grow`` pixels): what did not move between the references' moments,
+    most likely the static workspace. All ones with a single reference (nothing to compare with)."""
+    if len(greys) < 2:
+        return [np.ones_like(greys[0])]
+    blurred = [cv2.GaussianBlur(g, (5, 5), 0).astype(np.int16) for g in greys]
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
+    out = []
+    for k, b in enumerate(blurred):
+        agree = np.zeros(b.shape, bool)
+        for j, o in enumerate(blurred):
+            if j != k:
+                agree |= np.abs(b - o) < levels
+        moved = cv2.dilate((~agree).astype(np.uint8), kernel)
+        out.append((1 - moved).astype(np.uint8))
+    return out
+
+
+def _sample(images: tuple[np.ndarray, ...], u: np.ndarray, v: np.ndarray) -> list[np.ndarray]:
+    """Bilinear samples (float64 (N,)) of float32 images at pixel positions ``u``, ``v`` (N,)."""
+    n = len(u)
+    cols = 1024  # cv2.remap wants maps narrower than 32767 columns: fold the points into rows
+    pad = (-n) % cols
+    mu = np.pad(u.astype(np.float32), (0, pad)).reshape(-1, cols)
+    mv = np.pad(v.astype(np.float32), (0, pad)).reshape(-1, cols)
+    return [cv2.remap(im, mu, mv, cv2.INTER_LINEAR).ravel()[:n].astype(np.float64) for im in images]
+
+
+def _gauss_newton_step(X, Is, refs, K, T, tukey_c: float = 4.685):
+    """One robust Gauss-Newton step of the photometric error; (xi (6,) or None, (inliers, spread))."""
+    Y = X @ T[:3, :3].T + T[:3, 3]
+    z = Y[:, 2]
+    front = z > 1e-3
+    zs = np.where(front, z, 1.0)
+    u = K[0, 0] * Y[:, 0] / zs + K[0, 2]
+    v = K[1, 1] * Y[:, 1] / zs + K[1, 2]
+    Js, rs, uvs = [], [], []
+    ws = []
+    for img, gx, gy, static in refs:
+        h, w = img.shape
+        inside = front & (u >= 1) & (u <= w - 2) & (v >= 1) & (v <= h - 2)
+        if inside.sum() < 50:
+            continue
+        Ir, Gx, Gy, St = _sample((img, gx, gy, static), u[inside], v[inside])
+        ws.append(St)
+        Yi, zi = Y[inside], z[inside]
+        a = Gx * K[0, 0] / zi
+        b = Gy * K[1, 1] / zi
+        c = -(a * Yi[:, 0] + b * Yi[:, 1]) / zi
+        dY = np.stack([a, b, c], 1)  # d(residual)/dY
+        # dY/d(omega) = -[Y]x  ->  dr/domega = Y x dY ; dr/dv = dY
+        Jw = np.cross(Yi, dY)
+        Js.append(np.concatenate([Jw, dY], 1))
+        rs.append(Ir - Is[inside])
+        uvs.append(np.stack([u[inside] / w, v[inside] / h], 1))
+    if not Js:
+        return None, (0, 0.0)
+    J = np.concatenate(Js)
+    r = np.concatenate(rs)
+    sigma = 1.4826 * np.median(np.abs(r)) + 1.0
+    x = r / (tukey_c * sigma)
+    wgt = np.where(np.abs(x) < 1, (1 - x**2) ** 2, 0.0) * np.concatenate(ws)
+    H = (J * wgt[:, None]).T @ J
+    g = (J * wgt[:, None]).T @ r
+    try:
+        xi = -np.linalg.solve(H + 1e-6 * np.eye(6) * np.trace(H), g)
+    except np.linalg.LinAlgError:
+        return None, (0, 0.0)
+    good = wgt > 0.5
+    return xi, (good, np.concatenate(uvs))
+
+
+def confidence_from(agreement: float, inliers: int, spread: float, coverage: float) -> float:
+    """Confidence in [0, 1] of a refined pose.
+
+    ``agreement``: share of the re-render's textured static pixels agreeing with the best reference (the
+    dominant term: a wrong pose does not put the edges of the workspace where the training view has them;
+    0.6 or less gives 0, 0.85 or more 1); ``inliers``: tracked correspondences supporting the
+    pose; ``spread``: share of a 4x4 image grid holding inliers (a pose fixed by one corner of the image is
+    weak); ``coverage``: share of the training view the re-render covers. Each term saturates; the product
+    is low when any one of them is.
+    """
+    a = float(np.clip((agreement - 0.6) / 0.25, 0.0, 1.0))
+    n = float(np.clip(inliers / 80.0, 0.0, 1.0))
+    s = float(np.clip(spread / 0.4, 0.0, 1.0))
+    c = float(np.clip(coverage / 0.25, 0.0, 1.0))
+    return float(a * np.sqrt(n) * np.sqrt(s) * np.sqrt(c))
+
+
+# ----------------------------------------------------------------------------------------------- the estimator
+
+
+class PoseEstimator:
+    """Markerless pose of a moved camera against fixed nominal-view references.
+
+    Args:
+        references: uint8 (H', W', 3) RGB frames of the training camera (one or more; other moments of the
+            same workspace: what moved since is tolerated), all of the same size.
+        K_dst: (3, 3) intrinsics of the training camera.
+        config: :class:`PoseConfig`.
+
+    ``estimate(rgb, depth, K_src)`` returns a :class:`PoseEstimate`; reference features are computed once here.
+    """
+
+    def __init__(self, references: Sequence[np.ndarray], K_dst: np.ndarray, config: PoseConfig | None = None) -> None:
+        if isinstance(references, np.ndarray) and references.ndim == 3:
+            references = [references]
+        refs = [_check_rgb(r, f"reference {i}") for i, r in enumerate(references)]
+        if not refs:
+            raise R2CError("estimate_pose needs at least one reference frame of the training camera.")
+        if any(r.shape != refs[0].shape for r in refs):
+            raise R2CError("all reference frames must have the same size (the training view's).")
+        self.config = config or PoseConfig()
+        self.K_dst = _check_k(K_dst, "K_dst")
+        self.references = refs
+        self.size = refs[0].shape[:2]
+        self.greys = [_grey(r) for r in refs]
+        self.static = _static_masks(self.greys)
+        self.textured = [_textured(g) for g in self.greys]
+        self._extract = _SiftExtractor(self.config)
+        self.features = [self._extract(g) for g in self.greys]
+        self._matcher = cv2.BFMatcher(cv2.NORM_L2)
+
+    # ----- stage 1: feature matches -> first poses
+    def _matches(self, moved: _Features, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """3D (moved camera) / 2D (training view) pairs from every reference, and the reference index of each."""
+        objs, imgs, which = [], [], []
+        for k, ref in enumerate(self.features):
+            if len(ref.descriptors) < 2 or len(moved.descriptors) < 2:
+                continue
+            pairs = self._matcher.knnMatch(moved.descriptors, ref.descriptors, k=2)
+            good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < self.config.ratio * p[1].distance]
+            if not good:
+                continue
+            qi = np.array([m.queryIdx for m in good])
+            ti = np.array([m.trainIdx for m in good])
+            objs.append(xyz[qi])
+            imgs.append(ref.points[ti])
+            which.append(np.full(len(good), k))
+        if not objs:
+            return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, int)
+        return np.concatenate(objs), np.concatenate(imgs).astype(np.float64), np.concatenate(which)
+
+    def _first_poses(self, obj: np.ndarray, img: np.ndarray, which: np.ndarray) -> list[tuple[np.ndarray, int]]:
+        """Candidate first poses with their inlier counts, best first: all references pooled, then each alone,
+        then a looser threshold (wide baselines give imprecise matches)."""
+        cfg = self.config
+        cands: list[tuple[np.ndarray, int]] = []
+        trials = [(np.ones(len(obj), bool), cfg.ransac_px), (np.ones(len(obj), bool), 3.0 * cfg.ransac_px)]
+        for sel, px in trials:
+            T, inl = _pnp_ransac(obj[sel], img[sel], self.K_dst, px, cfg.ransac_iterations)
+            if T is None or inl.sum() < cfg.min_inliers:
+                continue
+            if any(max(pose_error(T, c)[0] / 1.0, pose_error(T, c)[1] / 0.02) < 1.0 for c, _ in cands):
+                continue  # the same pose found again
+            cands.append((T, int(inl.sum())))
+        cands.sort(key=lambda c: -c[1])
+        return cands[: cfg.hypotheses]
+
+    # ----- stage 2: direct alignment of the re-render with the references
+    def _render(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray):
+        return reproject(rgb, depth, K_src, self.K_dst, T, self.size, max_gap=2)
+
+    def agreement(self, render: np.ndarray, valid: np.ndarray) -> tuple[float, int]:
+        """Best share over the references of the re-render's valid pixels within ``agree_levels`` (on lightly
+        blurred grey images, which absorbs resampling), and which reference gave it. Where the references
+        disagree among themselves (what moves in this workspace) is left out, so the share measures the
+        static workspace: near 1 at the right pose whatever the objects and the arm do."""
+        g = cv2.GaussianBlur(_grey(render), (3, 3), 0).astype(np.int16)
+        best, which = 0.0, 0
+        for k, ref in enumerate(self.greys):
+            # Textured pixels only: a flat table agrees with almost any pose, an edge only with the right one.
+            region = valid & (self.static[k] > 0) & self.textured[k]
+            if np.count_nonzero(region) < 0.2 * max(1, np.count_nonzero(valid)):
+                region = valid  # the references disagree nearly everywhere: compare on everything
+            n = int(np.count_nonzero(region))
+            if n == 0:
+                continue
+            r = cv2.GaussianBlur(ref, (3, 3), 0).astype(np.int16)
+            share = float(np.count_nonzero((np.abs(g - r) < self.config.agree_levels) & region)) / n
+            if share > best:
+                best, which = share, k
+        return best, which
+
+    def _refine(self, rgb, depth, K_src, T):
+        T, stats = self._align(rgb, depth, K_src, T)
+        r = self._render(rgb, depth, K_src, T)
+        agree, _ = self.agreement(r.image, r.valid)
+        coverage = float(np.count_nonzero(r.valid)) / r.valid.size
+        return T, stats["inliers"], stats["spread"], agree, coverage
+
+    def _visible(self, rgb, depth, K_src, T, uu, vv) -> np.ndarray:
+        """Bool (N,): source pixels (uu, vv) that are the nearest surface where pose ``T`` puts them in the
+        training view (a point hidden there behind another surface has nothing to match in the reference)."""
+        r = self._render(rgb, depth, K_src, T)
+        zb = np.where(r.valid, r.depth, np.inf).astype(np.float32)
+        zb = cv2.erode(zb, np.ones((3, 3), np.uint8))  # nearest surface in the 3x3 neighbourhood
+        z = depth[vv, uu].astype(np.float64)
+        X = np.stack([(uu - K_src[0, 2]) / K_src[0, 0] * z, (vv - K_src[1, 2]) / K_src[1, 1] * z, z], 1)
+        Y = X @ T[:3, :3].T + T[:3, 3]
+        zs = np.where(Y[:, 2] > 1e-3, Y[:, 2], 1.0)
+        K = self.K_dst
+        u = np.clip(np.rint(K[0, 0] * Y[:, 0] / zs + K[0, 2]).astype(int), 0, self.size[1] - 1)
+        v = np.clip(np.rint(K[1, 1] * Y[:, 1] / zs + K[1, 2]).astype(int), 0, self.size[0] - 1)
+        with np.errstate(over="ignore", invalid="ignore"):
+            return Y[:, 2] <= zb[v, u] * self.config.occlusion_ratio + 0.01
+
+    def _align(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray):
+        """Direct photometric alignment, coarse to fine: the moved view's pixels, lifted with its depth and
+        moved by ``T``, should land on the same grey level in every reference. Gauss-Newton on the 6 pose
+        parameters (left update ``T <- exp(xi) T``) with Tukey weights, so pixels of what moved (large
+        residuals) get weight 0 and the pose is fitted to the pixels that agree."""
+        cfg = self.config
+        grey = _grey(rgb).astype(np.float32)
+        d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+        levels = max(1, int(np.floor(np.log2(min(self.size) / 40.0))) + 1)
+        last = None
+        for level in range(levels - 1, -1, -1):
+            f = 0.5**level
+            # source: every (2^level)-th pixel with depth and some texture
+            step = 2**level
+            gs = cv2.GaussianBlur(grey, (0, 0), 0.6 * step) if level else grey
+            sub = gs[::step, ::step]
+            dz = d[::step, ::step]
+            vs, us = np.nonzero(dz > 0)
+            gx = cv2.Sobel(sub, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+            gy = cv2.Sobel(sub, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+            mag = np.hypot(gx, gy)[vs, us]
+            keep = mag > 1.0
+            if level == 0:
+                keep &= ((vs + us) % 2) == 0  # a checkerboard half of the finest pixels: as precise, twice as fast
+            vs, us = vs[keep], us[keep]
+            z = dz[vs, us].astype(np.float64)
+            uu, vv = us * step, vs * step
+            X = np.stack([(uu - K_src[0, 2]) / K_src[0, 0] * z, (vv - K_src[1, 2]) / K_src[1, 1] * z, z], 1)
+            Is = sub[vs, us].astype(np.float64)
+            Kl = self.K_dst.copy()
+            Kl[:2] *= f
+            Kl[0, 2] = (self.K_dst[0, 2] + 0.5) * f - 0.5
+            Kl[1, 2] = (self.K_dst[1, 2] + 0.5) * f - 0.5
+            refs = []
+            for g, m in zip(self.greys, self.static, strict=True):
+                rl = g.astype(np.float32)
+                ml = m.astype(np.float32)
+                for _ in range(level):
+                    rl = cv2.pyrDown(rl)
+                    ml = cv2.pyrDown(ml)
+                refs.append((rl, cv2.Sobel(rl, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                             cv2.Sobel(rl, cv2.CV_32F, 0, 1, ksize=3, scale=0.125), ml))
+            for i in range(cfg.align_iterations):
+                if i % 5 == 0:
+                    visible = self._visible(rgb, d, K_src, T, uu, vv)
+                xi, stats = _gauss_newton_step(X[visible], Is[visible], refs, Kl, T)
+                if xi is None:
+                    break
+                T = _exp_se3(xi) @ T
+                last = stats
+                if np.linalg.norm(xi[:3]) < 1e-5 and np.linalg.norm(xi[3:]) < 1e-5:
+                    break
+        if last is None:
+            return T, {"inliers": 0, "spread": 0.0}
+        good, uv = last
+        return T, {"inliers": int(np.count_nonzero(good)), "spread": _spread(uv[good], (1, 1))}
+
+    def estimate(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray) -> PoseEstimate:
+        """The moved camera's pose: ``rgb`` uint8 (H, W, 3), ``depth`` float (H, W) metres aligned with it
+        (<= 0, NaN, inf = none), ``K_src`` (3, 3) its intrinsics. Never raises on a hard view: refuses it."""
+        t0 = time.perf_counter()
+        rgb = _check_rgb(rgb, "rgb")
+        if not isinstance(depth, np.ndarray) or depth.dtype.kind != "f" or depth.shape[:2] != rgb.shape[:2]:
+            raise R2CError("depth must be a float (H, W) array in metres aligned with rgb.")
+        depth = np.ascontiguousarray(depth.reshape(rgb.shape[:2]), np.float32)
+        K_src = _check_k(K_src, "K_src")
+        cfg = self.config
+        feats = self._extract(_grey(rgb))
+        xyz, keep = _lift(feats.points, depth, K_src)
+        moved = _Features(feats.points[keep], feats.descriptors[keep])
+        obj, img, which = self._matches(moved, xyz)
+        t1 = time.perf_counter()
+        cands = self._first_poses(obj, img, which)
+        t2 = time.perf_counter()
+        details: dict[str, Any] = {"keypoints": len(feats.points), "matches": len(obj)}
+        if not cands:
+            details["ms"] = {"total": (time.perf_counter() - t0) * 1e3}
+            return PoseEstimate(
+                np.eye(4), False, 0.0,
+                f"refused: too few consistent feature matches with the references ({len(obj)} matches, none "
+                f"giving {cfg.min_inliers} PnP inliers); the view may show another scene or too little texture.",
+                details=details,
+            )
+        best: tuple[float, Any] | None = None
+        for T0, n0 in cands:
+            T, inl, spread, agree, cov = self._refine(rgb, depth, K_src, T0)
+            conf = confidence_from(agree, inl, spread, cov)
+            if best is None or conf > best[0]:
+                best = (conf, (T, inl, spread, agree, cov, n0))
+            if conf >= 0.9:
+                break  # clearly right: skip the other hypotheses
+        assert best is not None
+        conf, (T, inl, spread, agree, cov, n0) = best
+        t3 = time.perf_counter()
+        details.update(
+            first_inliers=n0, hypotheses=len(cands), spread=spread,
+            ms={"features": (t1 - t0) * 1e3, "first": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3,
+                "total": (t3 - t0) * 1e3},
+        )
+        ok = conf >= cfg.min_confidence
+        summary = f"{agree:.0%} of the re-render agrees with the references ({inl} pixels fit), confidence {conf:.2f}"
+        reason = f"accepted: {summary}." if ok else f"refused: {summary} (needs {cfg.min_confidence:.2f})."
+        return PoseEstimate(T, ok, conf, reason, inliers=inl, agreement=agree, coverage=cov, details=details)
+
+
+_ESTIMATORS: OrderedDict[bytes, PoseEstimator] = OrderedDict()
+
+
+def estimate_pose(
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    K_src: np.ndarray,
+    references: Sequence[np.ndarray],
+    K_dst: np.ndarray,
+    config: PoseConfig | None = None,
+) -> PoseEstimate:
+    """The moved camera's pose ``T_dst_src`` from its RGB-D and nominal-view reference frames.
+
+    Args:
+        rgb: uint8 (H, W, 3) RGB of the moved camera.
+        depth: float (H, W) z-depth in metres aligned with ``rgb`` (<= 0, NaN, inf = no measurement).
+        K_src: (3, 3) intrinsics of the moved camera.
+        references: uint8 (H', W', 3) frames of the training camera (a list; or one image).
+        K_dst: (3, 3) intrinsics of the training camera.
+        config: :class:`PoseConfig` (None = defaults).
+
+    Returns:
+        :class:`PoseEstimate`; use ``T_dst_src`` only when ``ok`` is True. Reference features are cached across
+        calls with the same references (a :class:`PoseEstimator` is the explicit form).
+    """
+    if isinstance(references, np.ndarray) and references.ndim == 3:
+        references = [references]
+    h = hashlib.sha1()
+    for r in references:
+        h.update(np.ascontiguousarray(r).tobytes() if isinstance(r, np.ndarray) else b"?")
+    h.update(np.asarray(K_dst, np.float64).tobytes())
+    h.update(repr(config).encode())
+    key = h.digest()
+    est = _ESTIMATORS.get(key)
+    if est is None:
+        est = PoseEstimator(references, K_dst, config)
+        _ESTIMATORS[key] = est
+        while len(_ESTIMATORS) > 4:
+            _ESTIMATORS.popitem(last=False)
+    else:
+        _ESTIMATORS.move_to_end(key)
+    return est.estimate(rgb, depth, K_src)
+
+
+# ----------------------------------------------------------------------------------------------- the robot step
+
+
+class TrackStatus(StrEnum):
+    """What :meth:`PoseTracker.step` did with one observation."""
+
+    ESTIMATED = "estimated"  # no pose yet: estimated one and accepted it
+    KEPT = "kept"  # the view still agrees with the pose in use: nothing to do
+    REESTIMATED = "re-estimated"  # the view stopped agreeing (the camera moved again): a new pose is in use
+    LOST = "lost"  # the view stopped agreeing and no new pose could be accepted: no pose is in use
+    REFUSED = "refused"  # no pose yet and the estimate was refused: still no pose
+
+
+@dataclass(frozen=True)
+class TrackStep:
+    """One step of :class:`PoseTracker`: ``status``, the pose now in use (None: do not re-render, the policy
+    should not act on this camera), the agreement of the view with that pose, the estimate made (if any)
+    and a one-sentence ``message`` for the log."""
+
+    status: TrackStatus
+    T_dst_src: np.ndarray | None
+    agreement: float
+    estimate: PoseEstimate | None
+    message: str
+
+    @property
+    def changed(self) -> bool:
+        """True when the pose in use changed this step (give the pipeline the new calibration)."""
+        return self.status in (TrackStatus.ESTIMATED, TrackStatus.REESTIMATED, TrackStatus.LOST)
+
+
+class PoseTracker:
+    """Keeps the moved camera's last good pose and re-estimates it when the view stops agreeing with it.
+
+    Each :meth:`step` re-renders the view with the pose in use (a few ms) and measures its agreement with the
+    references (:meth:`PoseEstimator.agreement`). Agreement below ``drop`` times the agreement the pose had
+    when it was accepted means the camera moved again (the arm and objects move too, which is why the test is
+    relative and loose): the pose is re-estimated. Use it beside :class:`r2c.runtime.RestorePipeline`::
+
+        tracker = PoseTracker(references, K_train, K_camera, dst_size=(224, 224))
+        step = tracker.step(rgb, depth)
+        if step.changed and step.T_dst_src is not None:
+            pipe.set_calibration(tracker.calibration())
+        if step.T_dst_src is None:
+            ...  # no trustworthy pose: hold the robot (or fall back), do not restore with a wrong pose
+
+    Args:
+        references, K_dst, config: as for :class:`PoseEstimator`.
+        K_src: (3, 3) intrinsics of the moved camera.
+        dst_size: (H, W) of the training view, for :meth:`calibration` (default: the references' size).
+        drop: relative agreement under which the view no longer agrees with the pose (0-1).
+    """
+
+    def __init__(
+        self,
+        references: Sequence[np.ndarray],
+        K_dst: np.ndarray,
+        K_src: np.ndarray,
+        *,
+        dst_size: tuple[int, int] | None = None,
+        config: PoseConfig | None = None,
+        drop: float = 0.85,
+    ) -> None:
+        self.estimator = PoseEstimator(references, K_dst, config)
+        self.K_src = _check_k(K_src, "K_src")
+        self.dst_size = tuple(dst_size) if dst_size is not None else self.estimator.size
+        if not 0.0 < drop < 1.0:
+            raise R2CError(f"drop must be between 0 and 1, got {drop}.")
+        self.drop = drop
+        self.T_dst_src: np.ndarray | None = None
+        self.baseline = 0.0
+
+    def set_pose(self, T_dst_src: np.ndarray, agreement: float) -> None:
+        """Use a known pose (e.g. from a ChArUco board) with the agreement it had, from the next step on."""
+        self.T_dst_src = np.asarray(T_dst_src, np.float64)
+        self.baseline = float(agreement)
+
+    def _agreement(self, rgb: np.ndarray, depth: np.ndarray, T: np.ndarray) -> float:
+        r = self.estimator._render(rgb, np.ascontiguousarray(depth, np.float32), self.K_src, T)
+        return self.estimator.agreement(r.image, r.valid)[0]
+
+    def step(self, rgb: np.ndarray, depth: np.ndarray) -> TrackStep:
+        """Check (and if needed re-estimate) the pose for one observation: ``rgb`` uint8 (H, W, 3), ``depth``
+        float (H, W) metres. Returns a :class:`TrackStep`."""
+        if self.T_dst_src is not None:
+            agree = self._agreement(rgb, depth, self.T_dst_src)
+            if agree >= self.drop * self.baseline:
+                return TrackStep(TrackStatus.KEPT, self.T_dst_src, agree, None,
+                                 f"kept the pose: agreement {agree:.2f} (accepted at {self.baseline:.2f}).")
+        else:
+            agree = 0.0
+        had_pose = self.T_dst_src is not None
+        est = self.estimator.estimate(rgb, depth, self.K_src)
+        if est.ok:
+            self.set_pose(est.T_dst_src, est.agreement)
+            status = TrackStatus.REESTIMATED if had_pose else TrackStatus.ESTIMATED
+            what = f"agreement fell to {agree:.2f}; " if had_pose else ""
+            return TrackStep(status, self.T_dst_src, est.agreement, est, f"{what}{status.value} the pose: {est.reason}")
+        self.T_dst_src, self.baseline = None, 0.0
+        status = TrackStatus.LOST if had_pose else TrackStatus.REFUSED
+        what = f"the view no longer agrees with the pose ({agree:.2f}) and " if had_pose else ""
+        return TrackStep(status, None, agree, est, f"{what}no new pose: {est.reason}")
+
+    def calibration(self) -> Any:
+        """The pose in use as a :class:`r2c.runtime.Calibration` (None when there is none)."""
+        if self.T_dst_src is None:
+            return None
+        from r2c.runtime.pipeline import Calibration
+
+        return Calibration(self.K_src, self.estimator.K_dst, self.T_dst_src, self.dst_size)
