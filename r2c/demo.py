@@ -6,7 +6,7 @@ Stages (each one is the public command a user would run, called in-process):
 2. ``r2c train recipes/smoke.yaml`` -> ``checkpoints/demo-smoke`` (validation figures and a grid image)
 3. ``r2c export onnx`` of the run's ``last.ckpt`` -> ``export/demo-smoke.onnx``
 4. ``r2c eval datasets/examples/shifts-mini`` with the fresh model and with the shipped models
-   ``export/r2c-lite-libero.onnx`` and ``export/r2c-fast-libero.onnx`` -> tables and plots under ``outputs/demo/``
+   ``export/r2c-{lite,fast,fast-mask,fast-ref}-libero.onnx`` -> tables and plots under ``outputs/demo/``
 """
 
 from __future__ import annotations
@@ -21,8 +21,12 @@ from r2c.cli import COMMANDS, dispatch
 from r2c.errors import R2CError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-# The shipped models: r2c-lite (the quality reference) and r2c-fast (the CPU real-time preset).
-SHIPPED_MODELS = tuple(REPO_ROOT / "export" / f"{name}.onnx" for name in ("r2c-lite-libero", "r2c-fast-libero"))
+# The shipped models: r2c-lite and r2c-fast (the first release's image-only models), r2c-fast-mask (image-only,
+# told where the holes are) and r2c-fast-ref (reference-guided; evaluated with the set's references).
+SHIPPED_MODELS = tuple(
+    REPO_ROOT / "export" / f"{name}.onnx"
+    for name in ("r2c-lite-libero", "r2c-fast-libero", "r2c-fast-mask-libero", "r2c-fast-ref-libero")
+)
 
 
 def _run(argv: list[str]) -> None:

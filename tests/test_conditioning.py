@@ -140,10 +140,20 @@ def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> No
     rng = np.random.default_rng(1)
     rgb = (rng.random((h, w, 3)) * 255).astype(np.uint8)
     depth = np.full((h, w), 1.0, np.float32)
-    reference = np.full((h, w, 3), 90, np.uint8)
-    with_ref = RestorePipeline(path, Calibration(k, k, move, (h, w)), reference=reference)
     without = RestorePipeline(path, Calibration(k, k, move, (h, w)))
+    # The training camera's own view of the wall (holes aside) fits; something in it moved.
+    rendered = without.rerender(rgb, depth)
+    reference = np.where(rendered.valid[..., None], rendered.image, np.uint8(128))
+    reference[5:12, 5:12] = 0
+    with_ref = RestorePipeline(path, Calibration(k, k, move, (h, w)), reference=reference)
     a, b = with_ref.step(rgb, depth, return_intermediate=True), without.step(rgb, depth)
     assert (~a.valid).any() and not np.array_equal(a.image, b.image)
+    assert a.reference_used and a.reference_agreement is not None and a.reference_agreement > 0.5
+    assert not b.reference_used and b.reference_agreement is None
+    # A reference of another scene does not fit the view: the gate keeps it out of the holes.
+    with_ref.set_reference(np.full((h, w, 3), 90, np.uint8))
+    c = with_ref.step(rgb, depth)
+    assert not c.reference_used and c.reference_agreement < 0.5
+    np.testing.assert_array_equal(c.image, b.image)
     with pytest.raises(R2CError, match="uint8 \\(40, 48, 3\\)"):
         with_ref.set_reference(reference[:, :10])

@@ -197,7 +197,12 @@ def test_reference_model_runs_three_ways_and_reports_every_method(tmp_path: Path
 
     shiftset = ShiftSet(_write_synthetic_set(tmp_path / "set", TWO_TASKS))
     model = _FakeRestorer(("image", "valid", "reference"))
-    rows = evaluate(shiftset, model, tmp_path / "out")
+    # The synthetic references are flat colours that fit no view: the pipeline's agreement gate drops them ...
+    gated = _FakeRestorer(("image", "valid", "reference"))
+    evaluate(shiftset, gated, tmp_path / "gated")
+    assert all(c["reference"] is None for c in gated.calls)
+    # ... so the plumbing of the three ways is checked with the gate off.
+    rows = evaluate(shiftset, model, tmp_path / "out", min_reference_agreement=0.0)
     assert [r.method for r in rows[:7]] == list(METHODS)
     first = model.calls[:3]  # the first view (scene 0): its own reference, libero_10's, none
     assert [None if c["reference"] is None else int(c["reference"][0, 0, 0]) for c in first] == [1, 21, None]
@@ -236,3 +241,24 @@ def test_ref_fill_on_the_bundled_set_beats_telea_on_large_shifts(tmp_path: Path)
     # Copying a reference of the same scene into the holes beats inpainting them (measured +3.7 dB on the holes).
     assert float(rows["ref-fill"]["psnr_missing"]) > float(rows["telea"]["psnr_missing"]) + 1.0
     assert float(rows["ref-fill"]["psnr"]) > float(rows["telea"]["psnr"])
+
+
+SHIPPED = ["r2c-fast-libero", "r2c-fast-mask-libero", "r2c-fast-ref-libero"]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_model_beats_telea_on_the_bundled_set(tmp_path: Path, name: str) -> None:
+    # The bar a shipped model must clear: on every shifted view of the bundled set taken together, restoring the
+    # re-render beats the classical pipeline (re-render + Telea) on PSNR. A reference-guided model is scored with
+    # the scene's own reference (method r2c) and must also beat copying that reference into the holes.
+    model = SHIFTS.parents[1].parent / "export" / f"{name}.onnx"
+    out = tmp_path / "eval"
+    code = main(["eval", str(SHIFTS), "--model", str(model), "--family", "shift", "--displacements", "0.1", "0.3",
+                 "0.5", "0.9", "--out", str(out)])  # fmt: skip
+    assert code == 0
+    with (out / "views.csv").open() as handle:
+        views = list(csv.DictReader(handle))
+    psnr = {m: np.mean([float(v["psnr"]) for v in views if v["method"] == m]) for m in ("telea", "ref-fill", "r2c")}
+    assert psnr["r2c"] > psnr["telea"]
+    if name.endswith("-ref-libero"):
+        assert psnr["r2c"] > psnr["ref-fill"]

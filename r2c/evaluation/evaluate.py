@@ -24,6 +24,7 @@ from r2c.atomic import atomic_write_bytes, atomic_write_text
 from r2c.data.pair_store import encode_png
 from r2c.evaluation.metrics import score
 from r2c.evaluation.shiftset import ShiftItem, ShiftSet
+from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
 
@@ -68,19 +69,26 @@ def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> n
     return np.where(missing[..., None], reference, image)
 
 
-def restore_outputs(restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem) -> dict[str, np.ndarray]:
+def restore_outputs(
+    restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem,
+    min_agreement: float = MIN_REFERENCE_AGREEMENT,
+) -> dict[str, np.ndarray]:
     """The model's methods for one view: ``r2c`` for an image-only model; for a reference-guided one ``r2c`` (the
     scene's first reference; only when the scene has references), ``r2c-unrelated`` (another task's reference;
-    only when the set has one) and ``r2c-noref`` (no reference). A model that takes the mask gets ``valid``."""
-    inputs = getattr(restorer, "inputs", ("image",))  # Restorers from before the mask and reference inputs
+    only when the set has one) and ``r2c-noref`` (no reference). A model that takes the mask gets ``valid``.
+    References pass the same agreement gate as in ``RestorePipeline`` (``usable_reference``): one that does not
+    fit the view is not given to the model (``min_agreement`` 0 turns the gate off)."""
+    inputs = getattr(restorer, "inputs", ("image",))  # duck-typed restorers may predate the inputs
     extra = {"valid": valid} if "valid" in inputs else {}
     if "reference" not in inputs:
         return {"r2c": restorer.restore(image, **extra)}
     out = {}
     if view.references:
-        out["r2c"] = restorer.restore(image, reference=view.references[0], **extra)
+        reference, _ = usable_reference(image, valid, view.references[0], min_agreement)
+        out["r2c"] = restorer.restore(image, reference=reference, **extra)
     if view.unrelated_reference is not None:
-        out["r2c-unrelated"] = restorer.restore(image, reference=view.unrelated_reference, **extra)
+        reference, _ = usable_reference(image, valid, view.unrelated_reference, min_agreement)
+        out["r2c-unrelated"] = restorer.restore(image, reference=reference, **extra)
     out["r2c-noref"] = restorer.restore(image, reference=None, **extra)
     return out
 
@@ -91,8 +99,13 @@ def _grid(images: list[np.ndarray]) -> np.ndarray:
     return np.concatenate(tiles, axis=1)
 
 
-def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per_group: int = 1) -> list[Row]:
-    """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows."""
+def evaluate(
+    shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per_group: int = 1,
+    min_reference_agreement: float = MIN_REFERENCE_AGREEMENT,
+) -> list[Row]:
+    """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows.
+
+    ``min_reference_agreement``: the reference gate of :func:`restore_outputs` (as ``RestorePipeline``'s)."""
     rows: list[Row] = []
     grids_done: dict[tuple[str, float], int] = defaultdict(int)
     for view in tqdm(shiftset, total=len(shiftset), desc="eval", unit="view"):
@@ -107,7 +120,9 @@ def evaluate(shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per
         if view.references:
             outputs["ref-fill"] = ref_fill(render.image, missing, view.references[0])
         if restorer is not None:
-            outputs.update(restore_outputs(restorer, render.image, render.valid, view))
+            outputs.update(
+                restore_outputs(restorer, render.image, render.valid, view, min_reference_agreement)
+            )
         for method, image in outputs.items():
             s = score(image, g0, missing)
             rows.append(

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import Reprojection, reproject
 from r2c.runtime.restorer import Restorer
 
@@ -87,6 +88,8 @@ class StepResult:
     image: np.ndarray
     latency_ms: dict[str, float] = field(default_factory=dict)
     reprojection: Reprojection | None = None
+    reference_agreement: float | None = None  # the reference's agreement with the re-render (None: none given)
+    reference_used: bool = False  # False when there was none or it did not fit the view (see usable_reference)
 
     @property
     def rerender(self) -> np.ndarray | None:
@@ -110,6 +113,9 @@ class RestorePipeline:
         reference: uint8 (H', W', 3) frame of the training camera (e.g. from ``r2c reference``), given to models
             that take one (``"reference" in restorer.inputs``); None = no reference. Replace it with
             :meth:`set_reference`.
+        reference_min_agreement: a reference agreeing with less of the re-render's valid area than this
+            (:func:`r2c.runtime.reference.reference_agreement`, ~1 ms) is not used for that step, so a frame of
+            another scene is never copied into the holes; ``StepResult.reference_used`` reports it.
 
     The re-render's valid mask is passed to every model that takes one.
     """
@@ -123,7 +129,9 @@ class RestorePipeline:
         depth_tolerance: float = 0.03,
         threads: int | None = None,
         reference: np.ndarray | None = None,
+        reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,
     ) -> None:
+        self.reference_min_agreement = float(reference_min_agreement)
         self.restorer = restorer if isinstance(restorer, Restorer) else Restorer(restorer, threads=threads)
         if not isinstance(calibration, Calibration):
             raise R2CError(f"calibration must be a Calibration, got {type(calibration).__name__}.")
@@ -170,9 +178,17 @@ class RestorePipeline:
         t0 = time.perf_counter()
         rendered = self.rerender(rgb, depth)
         t1 = time.perf_counter()
-        restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=self.reference)
+        reference, agreement = None, None
+        if "reference" in self.restorer.inputs:
+            reference, agreement = usable_reference(
+                rendered.image, rendered.valid, self.reference, self.reference_min_agreement
+            )
+        restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=reference)
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - t0) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
-        return StepResult(image=restored, latency_ms=latency, reprojection=rendered if return_intermediate else None)
+        return StepResult(
+            image=restored, latency_ms=latency, reprojection=rendered if return_intermediate else None,
+            reference_agreement=agreement, reference_used=reference is not None,
+        )  # fmt: skip
 
     __call__ = step

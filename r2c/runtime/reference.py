@@ -165,6 +165,28 @@ def reference_agreement(
     return ReferenceScorer(rerender, valid, threshold=threshold).score(candidate)
 
 
+# A reference that agrees with less of the view than this is not given to the model (r2c.runtime.RestorePipeline,
+# r2c eval). On the development shift set (224x224, 0.1-0.9 m) a frame of the same task at another initial state
+# scored 0.56-0.93 (5th percentile 0.74), a frame of an unrelated scene 0.26 (median); unrelated frames of the same
+# LIBERO suite that share the room score as high as the view's own and are kept, which is right: they show it.
+MIN_REFERENCE_AGREEMENT = 0.5
+
+
+def usable_reference(
+    rerender: np.ndarray,
+    valid: np.ndarray,
+    reference: np.ndarray | None,
+    min_agreement: float = MIN_REFERENCE_AGREEMENT,
+) -> tuple[np.ndarray | None, float | None]:
+    """``(reference or None, its agreement)``: the reference when it agrees with the re-render's valid pixels at
+    least ``min_agreement`` (:func:`reference_agreement`), else None, so a model never copies a wrong scene into
+    the holes. ``reference`` None gives ``(None, None)``."""
+    if reference is None:
+        return None, None
+    score = reference_agreement(rerender, valid, reference)
+    return (reference if score >= min_agreement else None), score
+
+
 def _agreement(view: np.ndarray, reduced: np.ndarray, cells: np.ndarray, threshold: float) -> float:
     """Share of the ``cells`` where two reduced images differ by less than ``threshold`` in every channel."""
     diff = np.abs(reduced - view).max(axis=2)
