@@ -15,6 +15,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "pipeline": ("r2c.benchmarks.pipeline", "the full robot step: re-render plus restore"),
     "etca": ("r2c.benchmarks.etca", "asynchronous-execution benchmark: ETCA against its baselines"),
     "pose": ("r2c.benchmarks.pose", "markerless camera pose against a shift set's ground truth"),
+    "depth": ("r2c.benchmarks.depth", "re-render PSNR with clean, noisy and noisy + cleaned depth"),
 }
 
 

@@ -9,7 +9,9 @@ the virtual camera did not see), cracks (where it saw the scene from farther or 
 regions, in the pixel grid of G0. Missing pixels are black. By default the surviving pixels keep what the round
 trip made of them (``keep_resampling``): nearest-pixel resampling twice, crack-closing copies of neighbours and
 the small misalignments of two reprojections, which is what the runtime's valid pixels carry too. With
-``keep_resampling=False`` they are copies of G0 (the first release's pairs, kept for the ablation).
+``keep_resampling=False`` they are copies of G0 (the first release's pairs, kept for the ablation). With
+``depth_noise`` > 0 the frame's depth is first corrupted like a real RGB-D sensor's (:mod:`r2c.data.depth_noise`),
+so the pairs also show what noisy depth does to a re-render (the target stays the clean G0).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from r2c.data.degrade import AppendixConfig, Degradation, draw_severity
+from r2c.data.depth_noise import DepthNoiseConfig, add_depth_noise
 
 
 @dataclass(frozen=True)
@@ -32,6 +35,8 @@ class GeometricConfig:
     max_gap: int = 2  # reproject()'s crack closing, as the runtime uses it
     depth_tolerance: float = 0.03
     keep_resampling: bool = True  # valid pixels carry the round trip's values (False: copies of G0)
+    # Real-sensor depth (r2c.data.depth_noise) at this severity before the round trip; 0 = simulator depth.
+    depth_noise: float = 0.0
 
 
 def valid_depth(depth: np.ndarray) -> np.ndarray:
@@ -120,6 +125,11 @@ def degrade_geometric(
         return Degradation(image.copy(), np.zeros((h, w), dtype=bool), params)
     centre = scene_centre(depth, k)
     cam_virtual, drawn = sample_virtual_camera(rng, centre, s, config)
+    if config.depth_noise > 0:
+        # Its own generator, drawn after the camera: the same pair gets the same virtual camera with or without.
+        noise_rng = np.random.default_rng(int(rng.integers(2**63)))
+        depth, noise = add_depth_noise(depth, image, noise_rng, DepthNoiseConfig(severity=config.depth_noise))
+        params["depth_noise"] = noise
     virtual_cam = np.linalg.inv(cam_virtual)
     options = {"max_gap": config.max_gap, "depth_tolerance": config.depth_tolerance}
     there = reproject(image, depth, k, k, virtual_cam, (h, w), **options)
@@ -136,5 +146,9 @@ def degrade_geometric(
 
 
 def config_record(config: GeometricConfig) -> dict[str, Any]:
-    """The configuration as a JSON-serialisable dict."""
-    return asdict(config)
+    """The configuration as a JSON-serialisable dict (``depth_noise`` only when on, so stores built before it
+    existed keep their identity)."""
+    record = asdict(config)
+    if not config.depth_noise:
+        record.pop("depth_noise")
+    return record

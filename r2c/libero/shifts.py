@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.data.depth_noise import noisy_depth
 from r2c.data.pair_store import encode_png
 from r2c.errors import R2CError
 from r2c.evaluation.shiftset import FORMAT, MANIFEST, VERSION, ShiftItem, ShiftSet
@@ -192,6 +193,20 @@ class ShiftConfig:
     pivot: tuple[float, float, float]
     references: int = 0
     reference_states: tuple[int, ...] = ()
+    depth_noise: float = 0.0  # real-sensor depth noise on the shifted views (r2c.data.depth_noise); 0 = off
+
+
+def noisy_view_depth(
+    depth: np.ndarray, rgb: np.ndarray, severity: float, seed: int, index: int
+) -> tuple[np.ndarray, dict[str, Any] | None]:
+    """A shifted view's depth as a real RGB-D camera would give it, at ``severity`` (0: ``depth`` itself and None).
+
+    Seeded by the scene's seed and the view's index in the scene, so a view's noise does not depend on the other
+    scenes or views of the set. Returns the float32 metre depth (0 = invalid) and the drawn parameters.
+    """
+    if severity <= 0:
+        return depth, None
+    return noisy_depth(depth, rgb, severity, [seed, 0xD3, index])
 
 
 def reference_plan(plan: EpisodePlan, count: int, pool: Sequence[int]) -> list[tuple[int, int]]:
@@ -314,10 +329,11 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
             folder = tmp / "scenes" / scene_id
             atomic_write_bytes(folder / "nominal_rgb.png", encode_png(nominal.rgb))
             atomic_write_bytes(folder / "nominal_depth.png", encode_depth_png(nominal.depth))
-            for meta, view in views:
+            for index, (meta, view) in enumerate(views):
+                depth, noise = noisy_view_depth(view.depth, view.rgb, config.depth_noise, plan.motion_seed, index)
                 atomic_write_bytes(folder / f"{meta['id']}_rgb.png", encode_png(view.rgb))
-                atomic_write_bytes(folder / f"{meta['id']}_depth.png", encode_depth_png(view.depth))
-                items_meta.append({"scene": scene_id, **meta})
+                atomic_write_bytes(folder / f"{meta['id']}_depth.png", encode_depth_png(depth))
+                items_meta.append({"scene": scene_id, **meta, **({"depth_noise": noise} if noise else {})})
             # After the views, so that adding references leaves every view of the set as it was.
             references = []
             for k, (state, seed) in enumerate(reference_plan(plan, config.references, config.reference_states)):
@@ -354,6 +370,8 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
             "pivot": list(config.pivot),
             "references": config.references,
             "reference_states": list(config.reference_states),
+            # Only when on, so that sets made without it stay byte-identical.
+            **({"depth_noise": config.depth_noise} if config.depth_noise > 0 else {}),
             "conventions": {
                 "images": "uint8 RGB PNG, rows top to bottom",
                 "depth": "uint16 PNG, z-depth along the optical axis in millimetres, 0 = invalid",
@@ -422,6 +440,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="initial states the references are drawn from, never the scene's own (default %(default)s: the "
         "recorder's default, i.e. what a training dataset shows)",
     )  # fmt: skip
+    parser.add_argument(
+        "--depth-noise", type=float, default=0.0, metavar="S",
+        help="real RGB-D depth errors at severity S in [0, 1] on the shifted views' depth (r2c.data.depth_noise; "
+        "the nominal G0 stays clean; default 0: simulator depth)",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0, help="seed of the scene choice and the camera positions")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
@@ -435,6 +458,8 @@ def _validate(args: argparse.Namespace) -> ShiftConfig:
         raise R2CError("--arm-steps must not be negative.")
     if args.references < 0:
         raise R2CError("--references must not be negative.")
+    if not 0.0 <= args.depth_noise <= 1.0:
+        raise R2CError(f"--depth-noise is a severity in [0, 1], got {args.depth_noise}.")
     reference_states = parse_index_list(args.reference_states, "reference initial state")
     if max(reference_states) >= NUM_INIT_STATES:
         raise R2CError(
@@ -461,6 +486,7 @@ def _validate(args: argparse.Namespace) -> ShiftConfig:
         pivot=tuple(args.pivot),
         references=args.references,
         reference_states=tuple(reference_states),
+        depth_noise=float(args.depth_noise),
     )
 
 
