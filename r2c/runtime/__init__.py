@@ -26,6 +26,8 @@ _EXPORTS: dict[str, str] = {
     "WallClock": "r2c.runtime.executor",
     "Calibration": "r2c.runtime.pipeline",
     "RestorePipeline": "r2c.runtime.pipeline",
+    "DepthCleanConfig": "r2c.runtime.depth_clean",
+    "clean_depth": "r2c.runtime.depth_clean",
     "StepResult": "r2c.runtime.pipeline",
     "ReferenceChoice": "r2c.runtime.reference",
     "ReferenceScorer": "r2c.runtime.reference",

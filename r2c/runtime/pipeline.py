@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.runtime.depth_clean import DepthCleanConfig, clean_depth
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import Reprojection, reproject
 from r2c.runtime.restorer import Restorer
@@ -116,6 +117,8 @@ class RestorePipeline:
         reference_min_agreement: a reference agreeing with less of the re-render's valid area than this
             (:func:`r2c.runtime.reference.reference_agreement`, ~1 ms) is not used for that step, so a frame of
             another scene is never copied into the holes; ``StepResult.reference_used`` reports it.
+        depth_cleaning: clean real sensor depth before the re-render (flying pixels, small holes;
+            :func:`r2c.runtime.depth_clean.clean_depth`, ~5-7 ms CPU at 224x224); None = use it as it is.
 
     The re-render's valid mask is passed to every model that takes one.
     """
@@ -130,8 +133,10 @@ class RestorePipeline:
         threads: int | None = None,
         reference: np.ndarray | None = None,
         reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,
+        depth_cleaning: DepthCleanConfig | None = None,
     ) -> None:
         self.reference_min_agreement = float(reference_min_agreement)
+        self.depth_cleaning = depth_cleaning
         self.restorer = restorer if isinstance(restorer, Restorer) else Restorer(restorer, threads=threads)
         if not isinstance(calibration, Calibration):
             raise R2CError(f"calibration must be a Calibration, got {type(calibration).__name__}.")
@@ -176,6 +181,9 @@ class RestorePipeline:
             :class:`StepResult` with the uint8 (H', W', 3) restored view and the stage latencies in ms.
         """
         t0 = time.perf_counter()
+        if self.depth_cleaning is not None:
+            depth = clean_depth(depth, self.depth_cleaning, rgb)
+        tc = time.perf_counter()
         rendered = self.rerender(rgb, depth)
         t1 = time.perf_counter()
         reference, agreement = None, None
@@ -185,7 +193,9 @@ class RestorePipeline:
             )
         restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=reference)
         t2 = time.perf_counter()
-        latency = {"reproject": (t1 - t0) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
+        latency = {"reproject": (t1 - tc) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
+        if self.depth_cleaning is not None:
+            latency["clean"] = (tc - t0) * 1e3
         return StepResult(
             image=restored, latency_ms=latency, reprojection=rendered if return_intermediate else None,
             reference_agreement=agreement, reference_used=reference is not None,
