@@ -25,6 +25,18 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("r2c.demo", "the main job on the bundled example data"),
 }
 
+# Top-level modules that come with an extra, not with the robot runtime (`pip install r2c`: numpy, OpenCV and
+# ONNX Runtime only). A command that imports one of them without it says which extra to install.
+EXTRA_MODULES: dict[str, str] = {
+    **dict.fromkeys(
+        ("torch", "torchvision", "lightning", "pytorch_lightning", "lightning_utilities", "torchmetrics", "lerobot",
+         "jsonargparse", "wandb", "tensorboard", "onnx", "onnxscript", "av", "tqdm", "matplotlib", "yaml",
+         "datasets", "pandas", "pyarrow", "huggingface_hub", "safetensors", "torchcodec", "PIL"),
+        "toolkit",
+    ),
+    **dict.fromkeys(("libero", "robosuite", "mujoco", "bddl"), "toolkit,sim"),
+}
+
 
 def dispatch(prog: str, table: dict[str, tuple[str, str]], argv: Sequence[str]) -> int:
     """Run ``table[argv[0]]``'s ``main(argv[1:])``; print a command list on --help or no command."""
@@ -41,8 +53,16 @@ def dispatch(prog: str, table: dict[str, tuple[str, str]], argv: Sequence[str]) 
     name, rest = argv[0], argv[1:]
     if name not in table:
         raise R2CError(f"unknown command '{name}' for {prog}; choose one of: {', '.join(table)}.")
-    module = importlib.import_module(table[name][0])
-    return int(module.main(rest) or 0)
+    try:
+        module = importlib.import_module(table[name][0])
+        return int(module.main(rest) or 0)
+    except ModuleNotFoundError as err:
+        extra = EXTRA_MODULES.get((err.name or "").split(".")[0])
+        if extra is None:
+            raise
+        needs = "the toolkit" if extra == "toolkit" else "the toolkit and the simulator"
+        hint = f"pip install 'r2c[{extra}]'"
+        raise R2CError(f"{prog} {name} needs {needs} (no module {err.name!r} here): {hint}") from err
 
 
 def version() -> str:

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Creates (or refreshes) the project environment in .venv/ with the pinned versions of constraints.txt.
+# Creates (or refreshes) the project environment in .venv/ with the pinned versions of constraints.txt: the
+# robot runtime plus the toolkit, dev and sim extras (a robot computer needs only `pip install .`).
 # Idempotent: a stamp of pyproject.toml + constraints.txt skips the install when nothing changed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +29,8 @@ PY=$(find_python) || { echo "setup: error: Python 3.12 was not found (set PYTHON
 echo "setup: creating .venv with $PY"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install --quiet --upgrade pip
-.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[dev,sim]"
+# The toolkit extra (torch, Lightning, LeRobot, ...) on top of the robot runtime, plus tests and the simulator.
+.venv/bin/python -m pip install --quiet -c constraints.txt -e ".[toolkit,dev,sim]"
 .venv/bin/python -m pip check
 echo "$stamp_now" > .venv/.setup-stamp
 echo "setup: done"

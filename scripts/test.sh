@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Sets up .venv (if needed) and runs the test suite. CI runs exactly this.
+# Sets up .venv (if needed) and runs the test suite. CI runs exactly this. The suite also builds .venv-runtime/,
+# the robot computer's install (`pip install .`: numpy, OpenCV, ONNX Runtime, r2c; no torch), once per change of
+# pyproject.toml/constraints.txt, and runs the runtime there (tests/test_runtime_install.py).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh

@@ -143,3 +143,85 @@ def test_restorer_rejects_bad_input(exported: Path, tmp_path: Path) -> None:
     (tmp_path / "bad.onnx").write_bytes(b"garbage")
     with pytest.raises(R2CError, match="cannot load"):
         Restorer(tmp_path / "bad.onnx")
+
+
+# ----- --static-size: a fixed-size graph for runtimes that refuse dynamic shapes (OpenCV DNN) -----
+def _opencv_and_ort(path: Path, feeds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(OpenCV DNN output, ONNX Runtime output) of one static model on the same inputs."""
+    import cv2
+    import onnxruntime as ort
+
+    net = cv2.dnn.readNetFromONNX(str(path))  # refuses a dynamic export ("dynamic 'zero' shapes")
+    for name, value in feeds.items():
+        net.setInput(value, name)
+    got = net.forward()
+    (want,) = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(None, feeds)
+    return got, want
+
+
+def _assert_static_graph(path: Path, shapes: dict[str, list[int]]) -> dict:
+    import onnx
+
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model)
+    assert not {n.op_type for n in model.graph.node} & {"Shape", "Size"}  # no shape computed at run time
+    dims = {i.name: [d.dim_value if d.HasField("dim_value") else d.dim_param for d in i.type.tensor_type.shape.dim]
+            for i in model.graph.input}
+    assert dims == shapes
+    return json.loads({p.key: p.value for p in model.metadata_props}["r2c"])
+
+
+def test_static_size_export_runs_in_opencv_dnn(checkpoint: Path, exported: Path, tmp_path: Path, capsys) -> None:
+    from r2c.errors import R2CError
+
+    out = tmp_path / "static.onnx"
+    # 42x58 is not a multiple of the padding multiple (4): the pad and the crop are resolved at export time.
+    assert r2c_main(["export", "onnx", str(checkpoint), "--out", str(out), "--static-size", "42", "58"]) == 0
+    assert "static size 42x58" in capsys.readouterr().out
+    meta = _assert_static_graph(out, {"input": [1, 3, 42, 58]})
+    assert meta["static_size"] == [42, 58] and meta["dynamic_axes"] == []
+    assert set(meta["checks"]["fp32_max_abs_error"]) == {"1x3x42x58"}
+    assert meta["checks"]["fp32_max_abs_error"]["1x3x42x58"] <= 1e-3
+
+    x = np.random.default_rng(0).random((1, 3, 42, 58), dtype=np.float32)
+    got, want = _opencv_and_ort(out, {"input": x})
+    assert got.shape == want.shape == (1, 3, 42, 58)
+    assert np.abs(got - want).max() <= 1e-3
+
+    # The Restorer runs it at its size only (batches split into single runs) and agrees with the dynamic export.
+    static, dynamic = Restorer(out, threads=1), Restorer(exported, threads=1)
+    assert static.info.static_size == (42, 58) and dynamic.info.static_size is None
+    images = np.random.default_rng(1).integers(0, 256, (2, 42, 58, 3), dtype=np.uint8)
+    np.testing.assert_allclose(static.restore_batch(images), dynamic.restore_batch(images), atol=1)
+    with pytest.raises(R2CError, match=r"exported for 42x58 images only \(--static-size\), got 42x57"):
+        static.restore(images[0, :, :57])
+
+    assert r2c_main(["export", "onnx", str(checkpoint), "--out", str(out), "--static-size", "0", "58"]) == 2
+    assert "--static-size takes a positive height and width" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_static_size_reference_model_runs_in_opencv_dnn(tmp_path: Path) -> None:
+    """A reference-guided model (three graph inputs, in-graph push-pull fill) exports static and runs in OpenCV."""
+    from r2c.export.onnx_export import export_network
+    from r2c.model import build_nafnet
+
+    torch.manual_seed(0)
+    net = build_nafnet("r2c-fast-ref").eval()
+    with torch.no_grad():  # non-trivial weights, small enough that the output stays near the image range
+        for p in net.parameters():
+            p.normal_(0.0, 0.05)
+    out = tmp_path / "ref-static.onnx"
+    report = export_network(net, out, static_size=(50, 70))
+    assert set(report.errors) == {"1x3x50x70", "1x3x50x70-no-reference"}
+    meta = _assert_static_graph(out, {"input": [1, 3, 50, 70], "valid": [1, 1, 50, 70], "reference": [1, 3, 50, 70]})
+    assert meta["inputs"] == ["image", "valid", "reference"] and meta["static_size"] == [50, 70]
+    rng = np.random.default_rng(0)
+    feeds = {
+        "input": rng.random((1, 3, 50, 70), dtype=np.float32),
+        "valid": (rng.random((1, 1, 50, 70)) > 0.3).astype(np.float32),
+        "reference": rng.random((1, 3, 50, 70), dtype=np.float32),
+    }
+    got, want = _opencv_and_ort(out, feeds)
+    assert np.abs(want - feeds["input"]).mean() > 0.05 and np.abs(want).max() < 10  # a real, image-scale output
+    assert np.abs(got - want).max() <= 1e-3

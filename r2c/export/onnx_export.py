@@ -1,4 +1,4 @@
-"""`r2c export onnx CHECKPOINT --out FILE.onnx [--opset N] [--fp16]`: a verified ONNX model for the runtime.
+"""`r2c export onnx CHECKPOINT --out FILE.onnx [--opset N] [--fp16] [--static-size H W]`: a verified ONNX model.
 
 Steps: load ``R2CModule.load_from_checkpoint(CHECKPOINT).net``; export it with dynamic batch, height and width
 (TorchScript-based exporter: NAFNet's pad-to-multiple and crop stay dynamic in the graph, and LayerNorm2d
@@ -11,6 +11,12 @@ float32, since NAFNet's activations can overflow a half-precision variance. It i
 PyTorch model and its error printed; it fails above 5e-2 (visible damage on a 0-255 image is > 1/255 = 4e-3
 per channel on average, 5e-2 is ~13 grey levels at the worst pixel). Note ONNX Runtime's CPU provider emulates
 most fp16 kernels with casts, so fp16 is for GPU providers; on a CPU use the float32 model.
+
+``--static-size H W`` exports for one input size, batch 1, for embedded runtimes that refuse dynamic shapes
+(OpenCV's DNN module stops at the dynamic export's first ``Shape`` node): no dynamic axes, and every shape
+computation (the pad to the padding multiple, the crop back) is resolved to constants at export time, so no
+``Shape`` op remains. It is checked against PyTorch at that size (and, for a reference-guided model, once more
+with no reference); the metadata records ``static_size`` and the Restorer refuses other sizes.
 """
 
 from __future__ import annotations
@@ -205,11 +211,14 @@ def _example_inputs(inputs: Sequence[str], n: int, h: int, w: int, gen: Any = No
     return tuple(out)
 
 
-def _export_bytes(model: Any, opset: int, inputs: Sequence[str] = ("image",)) -> bytes:
+def _export_bytes(
+    model: Any, opset: int, inputs: Sequence[str] = ("image",), static_size: tuple[int, int] | None = None
+) -> bytes:
     import torch
 
     dims = {0: "batch", 2: "height", 3: "width"}
     names = [GRAPH_INPUTS[i] for i in inputs]
+    h, w = static_size or (64, 64)
     buffer = io.BytesIO()
     with warnings.catch_warnings():
         # The TorchScript exporter warns that it is deprecated and about traced shape arithmetic; the dynamic
@@ -217,19 +226,88 @@ def _export_bytes(model: Any, opset: int, inputs: Sequence[str] = ("image",)) ->
         warnings.simplefilter("ignore")
         torch.onnx.export(
             model,
-            _example_inputs(inputs, 1, 64, 64),
+            _example_inputs(inputs, 1, h, w),
             buffer,
             input_names=names,
             output_names=["output"],
-            dynamic_axes={**{name: dims for name in names}, "output": dims},
+            dynamic_axes=None if static_size else {**{name: dims for name in names}, "output": dims},
             opset_version=opset,
             do_constant_folding=True,
             dynamo=False,
         )
-    return buffer.getvalue()
+    return _freeze_shapes(buffer.getvalue()) if static_size else buffer.getvalue()
 
 
-def _compare(onnx_bytes: bytes, net: Any, seed: int = 0, inputs: Sequence[str] = ("image",)) -> dict[str, float]:
+def _freeze_shapes(onnx_bytes: bytes) -> bytes:
+    """A fixed-size graph with its shape arithmetic folded to constants: no ``Shape`` op left.
+
+    The TorchScript exporter keeps NAFNet's pad/crop arithmetic (``Shape`` -> ``Mod`` -> ``Pad``/``Slice``) even
+    when every input size is fixed. Shape inference knows each tensor's static shape, so every ``Shape`` node
+    becomes a constant and every node computed from constants alone is evaluated (onnx's reference evaluator);
+    a pad's size is only known once its pads are, so this repeats until nothing changes.
+    """
+    import onnx
+    import onnxscript.optimizer
+
+    model = onnx.load_from_string(onnx_bytes)
+    for _ in range(16):
+        model = onnx.shape_inference.infer_shapes(model, strict_mode=True)
+        if not _fold_once(model):
+            break
+    model = onnxscript.optimizer.optimize(model)  # drops what no longer feeds the output
+    left = sorted({n.op_type for n in model.graph.node} & {"Shape", "Size"})
+    if left:
+        raise R2CError(f"the static-size graph still computes shapes at run time ({', '.join(left)}).")
+    return model.SerializeToString()
+
+
+def _fold_once(model: Any, max_elements: int = 4096) -> int:
+    """Replace Shape nodes of statically shaped tensors and small all-constant nodes by initializers (in place).
+
+    Returns how many nodes were replaced. ``max_elements`` keeps large tensors (a zero image) computed at run
+    time rather than stored in the file.
+    """
+    from onnx import numpy_helper
+    from onnx.reference import ReferenceEvaluator
+
+    graph = model.graph
+    shapes: dict[str, list[int]] = {}
+    for info in [*graph.input, *graph.value_info, *graph.output]:
+        dims = info.type.tensor_type.shape.dim
+        if all(d.HasField("dim_value") for d in dims):
+            shapes[info.name] = [d.dim_value for d in dims]
+    consts = {init.name: numpy_helper.to_array(init) for init in graph.initializer}
+    kept, replaced = [], 0
+    for node in graph.node:
+        values: list[np.ndarray] | None = None
+        if node.op_type == "Shape" and node.input[0] in shapes:
+            attrs = {a.name: a.i for a in node.attribute}
+            shape = shapes[node.input[0]]
+            values = [np.array(shape[attrs.get("start", 0) : attrs.get("end", len(shape))], np.int64)]
+        elif node.op_type == "Constant" or (node.input and all(not i or i in consts for i in node.input)):
+            feeds = {i: consts[i] for i in node.input if i}
+            outs = [np.asarray(v) for v in ReferenceEvaluator(node).run(None, feeds)]
+            if all(v.size <= max_elements for v in outs):
+                values = outs
+        if values is None:
+            kept.append(node)
+            continue
+        for name, value in zip(node.output, values, strict=True):
+            consts[name] = value
+            graph.initializer.append(numpy_helper.from_array(value, name))
+        replaced += 1
+    del graph.node[:]
+    graph.node.extend(kept)
+    return replaced
+
+
+def _compare(
+    onnx_bytes: bytes,
+    net: Any,
+    seed: int = 0,
+    inputs: Sequence[str] = ("image",),
+    sizes: Sequence[tuple[int, int, int]] = CHECK_SIZES,
+) -> dict[str, float]:
     """Largest |ORT - PyTorch fp32| per check size, on seeded random images in [0, 1]."""
     import onnxruntime as ort
     import torch
@@ -239,10 +317,14 @@ def _compare(onnx_bytes: bytes, net: Any, seed: int = 0, inputs: Sequence[str] =
     session = ort.InferenceSession(onnx_bytes, sess_options=options, providers=["CPUExecutionProvider"])
     gen = torch.Generator().manual_seed(seed)
     errors = {}
-    for n, h, w in CHECK_SIZES:
+    # Without a batch of two (a static export) the "no reference" path gets a second run of its own.
+    runs = [(n, h, w, False) for n, h, w in sizes]
+    if "reference" in inputs and all(n == 1 for n, _, _ in sizes):
+        runs += [(n, h, w, True) for n, h, w in sizes]
+    for n, h, w, no_ref in runs:
         xs = _example_inputs(inputs, n, h, w, gen)
-        if "reference" in inputs and n > 1:
-            xs[-1][1:] = 0  # also check the "no reference" path (an all-black reference)
+        if "reference" in inputs and (n > 1 or no_ref):
+            xs[-1][0 if no_ref else 1 :] = 0  # also check the "no reference" path (an all-black reference)
         with torch.no_grad():
             ref = net(*xs).numpy()
         feed = {GRAPH_INPUTS[name]: x.numpy() for name, x in zip(inputs, xs, strict=True)}
@@ -251,32 +333,42 @@ def _compare(onnx_bytes: bytes, net: Any, seed: int = 0, inputs: Sequence[str] =
             raise R2CError(
                 f"the ONNX graph returned shape {y.shape} for input {tuple(xs[0].shape)}; expected {ref.shape}."
             )
-        errors[f"{n}x3x{h}x{w}"] = float(np.abs(y - ref).max())
+        errors[f"{n}x3x{h}x{w}" + ("-no-reference" if no_ref else "")] = float(np.abs(y - ref).max())
     return errors
 
 
-def export_onnx(checkpoint: str | Path, out: str | Path, opset: int = MIN_OPSET, fp16: bool = False) -> ExportReport:
+def export_onnx(
+    checkpoint: str | Path,
+    out: str | Path,
+    opset: int = MIN_OPSET,
+    fp16: bool = False,
+    static_size: tuple[int, int] | None = None,
+) -> ExportReport:
     """Export ``checkpoint``'s NAFNet to ``out`` (see the module docstring); returns the measured errors.
+
+    static_size: (height, width) in pixels for a fixed-size, batch-1 graph; None = dynamic batch/height/width.
 
     Raises R2CError for a missing/bad checkpoint, a failing checker, or errors above the tolerances.
     """
     checkpoint, out = Path(checkpoint), Path(out)
-    _check_args(out, opset)
+    _check_args(out, opset, static_size)
     net, raw = _load(checkpoint)
     info = {
         "checkpoint": {"file": checkpoint.name, "sha256": hashlib.sha256(checkpoint.read_bytes()).hexdigest()},
         **_provenance(raw, checkpoint),
     }
-    return export_network(net, out, opset=opset, fp16=fp16, provenance=info)
+    return export_network(net, out, opset=opset, fp16=fp16, provenance=info, static_size=static_size)
 
 
-def _check_args(out: Path, opset: int) -> None:
+def _check_args(out: Path, opset: int, static_size: Sequence[int] | None = None) -> None:
     if opset < MIN_OPSET:
         raise R2CError(f"--opset must be at least {MIN_OPSET} (LayerNormalization), got {opset}.")
     if out.suffix != ".onnx":
         raise R2CError(f"--out must name a .onnx file, got {out}.")
     if out.is_dir():
         raise R2CError(f"--out {out} is a folder; give a file name ending in .onnx.")
+    if static_size is not None and (len(static_size) != 2 or min(static_size) < 1):
+        raise R2CError(f"--static-size takes a positive height and width in pixels, got {list(static_size)}.")
 
 
 def export_network(
@@ -285,8 +377,12 @@ def export_network(
     opset: int = MIN_OPSET,
     fp16: bool = False,
     provenance: dict[str, Any] | None = None,
+    static_size: tuple[int, int] | None = None,
 ) -> ExportReport:
-    """Export an ``r2c.model.NAFNet`` to ``out``, verified and with metadata; ``provenance`` is merged into it."""
+    """Export an ``r2c.model.NAFNet`` to ``out``, verified and with metadata; ``provenance`` is merged into it.
+
+    static_size: (height, width) for a fixed-size, batch-1 graph without shape ops; None = dynamic axes.
+    """
     import onnx
     import torch
 
@@ -294,13 +390,15 @@ def export_network(
     from r2c.model import preset_name
 
     out = Path(out)
-    _check_args(out, opset)
+    _check_args(out, opset, static_size)
+    static = None if static_size is None else (int(static_size[0]), int(static_size[1]))
+    sizes = CHECK_SIZES if static is None else ((1, *static),)
     torch.manual_seed(0)
     net = net.float().eval()
     config = net.config
     inputs = tuple(config.inputs)
-    graph32 = _export_bytes(net, opset, inputs)
-    errors = _compare(graph32, net, inputs=inputs)
+    graph32 = _export_bytes(net, opset, inputs, static)
+    errors = _compare(graph32, net, inputs=inputs, sizes=sizes)
     worst = max(errors.values())
     if not worst <= FP32_TOLERANCE:  # also catches NaN
         raise R2CError(
@@ -309,8 +407,8 @@ def export_network(
         )
     graph, fp16_errors = graph32, {}
     if fp16:
-        graph = _export_bytes(_HalfNet.build(net), opset, inputs)
-        fp16_errors = _compare(graph, net, inputs=inputs)
+        graph = _export_bytes(_HalfNet.build(net), opset, inputs, static)
+        fp16_errors = _compare(graph, net, inputs=inputs, sizes=sizes)
         worst16 = max(fp16_errors.values())
         if not worst16 <= FP16_TOLERANCE:
             raise R2CError(
@@ -344,7 +442,9 @@ def export_network(
         "output_clamp": [0.0, 1.0],
         "padding_multiple": int(net.padder_size),
         "pads_internally": True,
-        "dynamic_axes": ["batch", "height", "width"],
+        "dynamic_axes": ["batch", "height", "width"] if static is None else [],
+        # [H, W] of a fixed-size graph (batch 1; the Restorer refuses other sizes), None for a dynamic one.
+        "static_size": None if static is None else list(static),
         "opset": opset,
         "checks": {
             "fp32_max_abs_error": errors,
@@ -382,12 +482,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--opset", type=int, default=MIN_OPSET,
                         help=f"ONNX opset, >= {MIN_OPSET} (default %(default)s)")
     parser.add_argument("--fp16", action="store_true", help="half-precision graph (LayerNorm in fp32), for GPUs")
+    parser.add_argument("--static-size", type=int, nargs=2, metavar=("H", "W"),
+                        help="fixed input size in pixels (batch 1, no shape ops) for runtimes that refuse dynamic "
+                        "shapes, e.g. OpenCV DNN; the model then runs at this size only")
     return parser
 
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
-    report = export_onnx(args.checkpoint, args.out, opset=args.opset, fp16=args.fp16)
+    static = None if args.static_size is None else tuple(args.static_size)
+    report = export_onnx(args.checkpoint, args.out, opset=args.opset, fp16=args.fp16, static_size=static)
     for size, err in report.errors.items():
         print(f"fp32 check {size}: max abs error ORT vs PyTorch {err:.3g} (tolerance {FP32_TOLERANCE:g})")
     for size, err in report.fp16_errors.items():
@@ -396,5 +500,6 @@ def main(argv: Sequence[str]) -> int:
     print(
         f"wrote {report.out} ({report.out.stat().st_size / 1e6:.2f} MB): preset {meta['preset']}, "
         f"{report.precision}, opset {report.opset}, padding multiple {meta['padding_multiple']}"
+        + (f", static size {meta['static_size'][0]}x{meta['static_size'][1]}" if meta["static_size"] else "")
     )
     return 0

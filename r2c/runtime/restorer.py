@@ -42,6 +42,8 @@ class ModelInfo:
     inputs: what the model takes, among "image", "valid", "reference" (models exported before conditioning
         existed take the image only). input_names: the graph input of each. optional_inputs: inputs that may be
         left out (fed as zeros: a reference-guided model was trained with pairs that had none).
+    static_size: (H, W) of a fixed-size export (``r2c export onnx --static-size``, batch 1), which runs at that
+        size only; None for a model of any size.
     """
 
     input_range: tuple[float, float]
@@ -53,6 +55,7 @@ class ModelInfo:
     inputs: tuple[str, ...] = ("image",)
     input_names: dict[str, str] = field(default_factory=lambda: {"image": "input"})
     optional_inputs: tuple[str, ...] = ()
+    static_size: tuple[int, int] | None = None
 
 
 def read_model_info(metadata: dict[str, str], path: str | os.PathLike[str]) -> ModelInfo:
@@ -78,6 +81,7 @@ def read_model_info(metadata: dict[str, str], path: str | os.PathLike[str]) -> M
             inputs=inputs,
             input_names=names,
             optional_inputs=tuple(str(i) for i in raw.get("optional_inputs", [])),
+            static_size=None if raw.get("static_size") is None else _size(raw["static_size"]),
         )
     except (ValueError, TypeError, KeyError) as err:
         raise R2CError(f"{path} has unreadable r2c metadata ({err!r}): re-export it with r2c export onnx.") from err
@@ -233,6 +237,16 @@ class Restorer:
     def _run(self, batch: np.ndarray, *conditioning: np.ndarray) -> np.ndarray:
         """uint8 (N, H, W, 3) [+ float32 (N, C, H, W) conditioning in graph order] -> uint8 (N, H, W, 3)."""
         n, h, w, _ = batch.shape
+        static = self.info.static_size
+        if static is not None:
+            if (h, w) != static:
+                raise R2CError(
+                    f"{self.path.name} was exported for {static[0]}x{static[1]} images only (--static-size), "
+                    f"got {h}x{w}: resize the view or use a model exported without --static-size."
+                )
+            if n > 1:  # a static graph takes a batch of one
+                return np.concatenate([self._run(batch[i : i + 1], *(c[i : i + 1] for c in conditioning))
+                                       for i in range(n)])
         low, high = self.info.input_range
         scale = (high - low) / 255.0
         x = np.empty((n, 3, h, w), np.float32)
@@ -256,6 +270,13 @@ class Restorer:
         y += np.float32(0.5)
         np.clip(y, 0.0, 255.0, out=y)
         return np.ascontiguousarray(y.transpose(0, 2, 3, 1)).astype(np.uint8)
+
+
+def _size(value: Any) -> tuple[int, int]:
+    h, w = (int(v) for v in value)
+    if h < 1 or w < 1:
+        raise ValueError(f"static_size {value}")
+    return h, w
 
 
 def _check_image(image: object, name: str) -> None:
