@@ -39,3 +39,4 @@ data:
   hflip: true
   vflip: false
   max_val_pairs: 64
+  references: false              # the model takes no reference: do not decode the pairs' reference PNGs

@@ -462,7 +462,7 @@ def test_pairs_carry_references_and_camera_effects(with_depth, tmp_path, capsys)
             assert ref.dtype == np.uint8 and ref.shape == (64, 64, 3)
         if meta["kind"] != "clean":
             assert meta["photometric"] is True and "exposure_stops" in meta
-    assert "same-scene" in kinds and "none" in kinds | {"none"}
+    assert "same-scene" in kinds and kinds <= {"same-scene", "unrelated", "none"}
     again = tmp_path / "refs2"
     assert run_cli([*args, "--out", str(again), "--workers", "2"], capsys)[0] == 0
     assert store_files(again) == store_files(out)
@@ -479,3 +479,12 @@ def test_bad_reference_groups_are_one_sentence(with_depth, tmp_path, capsys):
     code, _, err = run_cli(["--root", str(with_depth), "--out", str(tmp_path / "o"), "--reference-groups",
                             str(groups)], capsys)
     assert code == 2 and "two groups" in _one_clear_line(err)
+
+
+def test_reference_images_can_be_left_unread(with_depth, tmp_path, capsys):
+    out = tmp_path / "refs"
+    assert run_cli(["--root", str(with_depth), "--size", "64", "64", "--out", str(out)], capsys)[0] == 0
+    with_refs, without = PairStore(out), PairStore(out, references=False)
+    assert any(p["reference"] is not None for p in with_refs)
+    assert all(p["reference"] is None for p in without)
+    assert [p["meta"] for p in without] == [p["meta"] for p in with_refs]  # the record stays; only the image is skipped

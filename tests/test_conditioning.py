@@ -50,7 +50,7 @@ def test_fresh_reference_model_is_the_reference_fill() -> None:
     hole = (valid == 0).expand(-1, 3, -1, -1)
     torch.testing.assert_close(out[~hole], image[~hole])
     torch.testing.assert_close(out[0][hole[0]], reference[0][hole[0]])
-    filled = push_pull_fill(net._pad(image[1:]), net._pad(valid[1:]), 4)[..., :37, :53]
+    filled = push_pull_fill(net._pad(image[1:]), net._pad(valid[1:]), net.fill_levels)[..., :37, :53]
     torch.testing.assert_close(out[1][hole[1]], filled[0][hole[1]])
 
 

@@ -49,13 +49,14 @@ class StoreUnion:
         return self.stores[which][index - int(self.offsets[which])]
 
 
-def open_split(root: str | list[str], split: str) -> PairStore | StoreUnion:
-    """One split of the store ``root``, or of several stores read as one (a list of folders)."""
+def open_split(root: str | list[str], split: str, references: bool = True) -> PairStore | StoreUnion:
+    """One split of the store ``root``, or of several stores read as one (a list of folders); ``references``
+    False skips reading the pairs' reference images."""
     if isinstance(root, str):
-        return PairStore(root, split=split)
+        return PairStore(root, split=split, references=references)
     if not root:
         raise R2CError("data.root is an empty list; give a pair store folder or a list of them.")
-    stores = [PairStore(r, split=split) for r in root]
+    stores = [PairStore(r, split=split, references=references) for r in root]
     sizes = {s[0]["input"].shape[:2] for s in stores if len(s)}
     if len(sizes) > 1:
         raise R2CError(f"the pair stores of data.root have different frame sizes {sorted(sizes)}; rebuild them at one.")
@@ -116,6 +117,8 @@ class R2CDataModule(L.LightningDataModule):
         hflip: random horizontal flips; the robot scenes are left/right symmetric enough for this to be safe.
         vflip: random vertical flips; off by default because tabletop views have a fixed up direction.
         max_val_pairs: validate on at most this many val pairs, evenly spread over the split (None = all).
+        references: read the pairs' reference images; False for models without a reference input, which then
+            skip one PNG decode per pair (batches carry zeros).
     """
 
     def __init__(
@@ -128,6 +131,7 @@ class R2CDataModule(L.LightningDataModule):
         hflip: bool = True,
         vflip: bool = False,
         max_val_pairs: int | None = None,
+        references: bool = True,
     ) -> None:
         super().__init__()
         if crop_size < 8 or batch_size < 1 or val_batch_size < 1 or num_workers < 0 or (max_val_pairs or 1) < 1:
@@ -141,6 +145,7 @@ class R2CDataModule(L.LightningDataModule):
         self.hflip = hflip
         self.vflip = vflip
         self.max_val_pairs = max_val_pairs
+        self.references = references
         self.train_set: PairDataset | None = None
         self.val_set: torch.utils.data.Dataset | None = None
 
@@ -148,7 +153,8 @@ class R2CDataModule(L.LightningDataModule):
         """Open the store and check both splits; raises R2CError (missing, incomplete or empty store)."""
         if self.train_set is not None:
             return
-        train, val = open_split(self.root, "train"), open_split(self.root, "val")
+        train = open_split(self.root, "train", self.references)
+        val = open_split(self.root, "val", self.references)
         for split, pairs in (("train", train), ("val", val)):
             if len(pairs) == 0:  # say why, from the manifest (the fix depends on it)
                 m = train.manifest

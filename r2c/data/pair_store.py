@@ -201,10 +201,11 @@ class PairStore:
     the input pixel is missing), ``reference`` (uint8 HxWx3 or None: the pair's reference frame) and ``meta``
     (dict with ``split``, ``episode_index``, ``frame_index``, ``seed``, ``reference`` and the degradation
     parameters, plus the dataset provenance of the manifest: ``repo_id``, ``root``, ``revision``,
-    ``camera``). ``split`` restricts the store to ``"train"`` or ``"val"`` pairs.
+    ``camera``). ``split`` restricts the store to ``"train"`` or ``"val"`` pairs; ``references=False`` skips
+    reading the reference images (``reference`` is then None), for models that do not take one.
     """
 
-    def __init__(self, path: str | Path, split: str | None = None) -> None:
+    def __init__(self, path: str | Path, split: str | None = None, references: bool = True) -> None:
         self.root = Path(path)
         manifest_path = self.root / MANIFEST
         if not manifest_path.is_file():
@@ -228,6 +229,7 @@ class PairStore:
                 if split is None or row["split"] == split:
                     self._items.append((shard["name"], row))
         self.split = split
+        self.references = references
 
     def __len__(self) -> int:
         return len(self._items)
@@ -259,6 +261,8 @@ class PairStore:
             "input": read_png(paths["input"], color=True),
             "target": read_png(paths["target"], color=True),
             "mask": read_png(paths["mask"], color=False) > 127,
-            "reference": read_png(paths["reference"], color=True) if "reference" in paths else None,
+            "reference": read_png(paths["reference"], color=True)
+            if self.references and "reference" in paths
+            else None,
             "meta": {**self._provenance, **self._items[index][1]},
         }

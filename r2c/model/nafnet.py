@@ -238,6 +238,8 @@ class NAFNet(nn.Module):
             chan //= 2
             self.decoders.append(nn.Sequential(*[NAFBlock(chan) for _ in range(num)]))
         self.padder_size = self.config.pixel_unshuffle * 2 ** len(self.encoders)
+        # Push-pull halvings the padded size allows: the padding multiple's power of two.
+        self.fill_levels = (self.padder_size & -self.padder_size).bit_length() - 1
         if "valid" in self.config.inputs:
             # A conditioned model starts as exactly its in-graph fill (reference or push-pull) of the holes.
             nn.init.zeros_(self.ending.weight)
@@ -282,9 +284,7 @@ class NAFNet(nn.Module):
         if valid is None:
             raise R2CError(f"this NAFNet takes {', '.join(wanted)}; the valid mask was not given.")
         valid = self._pad(valid.to(image.dtype))
-        # As many halvings as the padded size allows (the padding multiple's power of two).
-        levels = (self.padder_size & -self.padder_size).bit_length() - 1
-        fill = push_pull_fill(image, valid, levels)
+        fill = push_pull_fill(image, valid, self.fill_levels)
         if "reference" not in wanted:
             return image * valid + fill * (1 - valid), [valid]
         ref = torch.zeros_like(image) if reference is None else self._pad(reference.to(image.dtype))
