@@ -286,6 +286,15 @@ class LiberoScene:
         for _ in range(settle_steps):
             self.step(np.array([0, 0, 0, 0, 0, 0, -1.0]))
 
+    def get_state(self) -> np.ndarray:
+        """The flattened simulator state (float64), to replay an episode from the same moment."""
+        return np.array(self.sim.get_state().flatten())
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Return to a state from :meth:`get_state` (the scene file and moved cameras stay as they are)."""
+        with contextlib.redirect_stdout(io.StringIO()):
+            self._obs = self.env.set_init_state(np.asarray(state, dtype=np.float64))
+
     def step(self, action: np.ndarray) -> None:
         """One control step (1 / control_freq s) with a 7-D OSC_POSE action in [-1, 1] (last: gripper, +1 closes)."""
         self._obs, _, _, _ = self.env.step(np.asarray(action, dtype=np.float64))

@@ -15,7 +15,7 @@ import os
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -42,6 +42,17 @@ K_NAMES = ["K00_fx", "K01_skew", "K02_cx", "K10", "K11_fy", "K12_cy", "K20", "K2
 POSE_NAMES = [f"T_world_cam_r{r}c{c}" for r in range(4) for c in range(4)]
 STATE_NAMES = [f"joint_{i}" for i in range(1, 8)] + ["gripper_finger_left", "gripper_finger_right"]
 ACTION_NAMES = ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]
+
+
+# What each stored key means (written into meta/r2c_recording.json).
+CONVENTIONS: dict[str, str] = {
+    K_KEY: "row-major 3x3 OpenCV K: x right, y down, pixel centres at integer coordinates",
+    POSE_KEY: "row-major 4x4 T_world_cam: OpenCV camera (x right, y down, z forward) -> world, metres",
+    DEPTH_KEY: "z-depth along the optical axis, float32 metres (LeRobot 12-bit log-quantised HEVC)",
+    STATE_KEY: "7 arm joint angles (rad), 2 gripper finger positions (m)",
+    ACTION_KEY: "OSC_POSE delta command in [-1, 1], mean over the control steps of the frame; "
+    "gripper -1 open, +1 close",
+}
 
 
 def dataset_features(height: int, width: int) -> dict[str, dict[str, Any]]:
@@ -173,11 +184,28 @@ def record_episode(
             progress.update(1)
 
 
-def record(config: RecordConfig, argv: Sequence[str] = (), quiet: bool = False) -> Path:
-    """Record the planned episodes into ``config.out`` (written in a temporary folder, renamed at the end)."""
+EpisodeFn = Callable[[LiberoScene, EpisodePlan, int, int, Callable[[dict[str, Any]], None], Any], dict[str, Any] | None]
+"""(scene, plan, frames, steps_per_frame, add_frame, progress) -> extra facts about the episode for the provenance."""
+
+
+def record(
+    config: RecordConfig,
+    argv: Sequence[str] = (),
+    quiet: bool = False,
+    episode_fn: EpisodeFn | None = None,
+    features: dict[str, dict[str, Any]] | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> Path:
+    """Record the planned episodes into ``config.out`` (written in a temporary folder, renamed at the end).
+
+    ``episode_fn`` drives one episode (default: the scripted smooth motion of :func:`record_episode`); ``features``
+    and ``provenance`` replace the default feature dictionary and add entries to ``meta/r2c_recording.json``.
+    """
     from tqdm import tqdm
 
     from r2c.libero.env import resolve_task
+
+    drive = episode_fn or record_episode
 
     # lerobot's import prints long torchcodec warnings on machines without system FFmpeg; they are harmless here.
     logging.getLogger("lerobot").setLevel(logging.ERROR)
@@ -194,7 +222,7 @@ def record(config: RecordConfig, argv: Sequence[str] = (), quiet: bool = False) 
         dataset = LeRobotDataset.create(
             config.repo_id,
             config.fps,
-            dataset_features(config.height, config.width),
+            features or dataset_features(config.height, config.width),
             root=tmp,
             robot_type="panda",
             use_videos=True,
@@ -207,9 +235,11 @@ def record(config: RecordConfig, argv: Sequence[str] = (), quiet: bool = False) 
                 if scene is not None:
                     scene.close()
                 scene = LiberoScene(task, config.height, config.width, config.control_freq)
-            record_episode(scene, plan, config.frames, steps_per_frame, dataset.add_frame, bar)
+            facts = drive(scene, plan, config.frames, steps_per_frame, dataset.add_frame, bar) or {}
             dataset.save_episode()
-            records.append({"episode_index": index, "task_name": task.name, "language": task.language, **asdict(plan)})
+            records.append(
+                {"episode_index": index, "task_name": task.name, "language": task.language, **asdict(plan), **facts}
+            )
         bar.close()
         dataset.finalize()
         provenance = {
@@ -223,14 +253,8 @@ def record(config: RecordConfig, argv: Sequence[str] = (), quiet: bool = False) 
             "frames_per_episode": config.frames,
             "episodes": records,
             "versions": _versions(),
-            "conventions": {
-                K_KEY: "row-major 3x3 OpenCV K: x right, y down, pixel centres at integer coordinates",
-                POSE_KEY: "row-major 4x4 T_world_cam: OpenCV camera (x right, y down, z forward) -> world, metres",
-                DEPTH_KEY: "z-depth along the optical axis, float32 metres (LeRobot 12-bit log-quantised HEVC)",
-                STATE_KEY: "7 arm joint angles (rad), 2 gripper finger positions (m)",
-                ACTION_KEY: "OSC_POSE delta command in [-1, 1], mean over the control steps of the frame; "
-                "gripper -1 open, +1 close",
-            },
+            **(provenance or {}),
+            "conventions": CONVENTIONS,
         }
         atomic_write_json(tmp / PROVENANCE_FILE, provenance)
         with contextlib.suppress(OSError):  # lerobot's image staging folders are empty once videos are encoded

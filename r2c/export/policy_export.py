@@ -1,0 +1,97 @@
+"""`r2c export policy`: a trained LeRobot policy, small enough to ship, in LeRobot's saved-policy format.
+
+Copies the ``pretrained_model`` folder that ``lerobot-train`` writes (config, processor pipelines and their
+normalisation statistics) and stores the weights in half precision (``from_pretrained`` loads them into the
+float32 model). Optionally adds ``references/``: a few training-camera frames of the demonstration dataset, which
+the rollout's reference-guided restorer and pose estimator need. The copy is written next to the destination
+and renamed into place, so an interrupted export leaves nothing half-written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from r2c.errors import R2CError
+
+REQUIRED = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
+
+
+def find_pretrained(path: Path) -> Path:
+    """The saved-policy folder under a training run (``checkpoints/last/pretrained_model``) or ``path`` itself."""
+    for candidate in (path, path / "pretrained_model", path / "checkpoints" / "last" / "pretrained_model"):
+        if all((candidate / name).is_file() for name in REQUIRED):
+            return candidate
+    raise R2CError(f"{path} holds no saved LeRobot policy (config.json, model.safetensors and processor files).")
+
+
+def half_precision(src: Path, dst: Path) -> tuple[int, int]:
+    """Write ``src`` safetensors to ``dst`` with floating tensors in float16; returns (parameters, bytes)."""
+    from safetensors.torch import load_file, save_file
+
+    tensors = load_file(str(src))
+    out = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in tensors.items()}
+    save_file(out, str(dst), metadata={"format": "pt", "r2c": "float16 copy of the trained float32 weights"})
+    return sum(v.numel() for v in out.values()), dst.stat().st_size
+
+
+def export_policy(src: Path, dst: Path, references: Path | None = None, count: int = 16) -> Path:
+    """Export the policy under ``src`` to the folder ``dst`` (replaced as a whole)."""
+    pretrained = find_pretrained(src)
+    tmp = dst.parent / f".{dst.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        for item in pretrained.iterdir():
+            if item.name not in ("model.safetensors", "train_config.json") and item.is_file():
+                shutil.copy2(item, tmp / item.name)
+        params, size = half_precision(pretrained / "model.safetensors", tmp / "model.safetensors")
+        if references is not None:
+            import cv2
+
+            from r2c.libero.policy import IMAGE_KEY
+            from r2c.libero.rollout import load_references
+
+            shape = json.loads((pretrained / "config.json").read_text())["input_features"][IMAGE_KEY]["shape"]
+            frames = load_references(references, (int(shape[1]), int(shape[2])), count)
+            (tmp / "references").mkdir()
+            for i, frame in enumerate(frames):
+                cv2.imwrite(str(tmp / "references" / f"{i:03d}.png"), np.ascontiguousarray(frame[:, :, ::-1]))
+        old = dst.parent / f".{dst.name}.old-{os.getpid()}"
+        if dst.exists():
+            os.replace(dst, old)
+        os.replace(tmp, dst)
+        shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(f"exported {params / 1e6:.2f} M parameters ({size / 1e6:.1f} MB, float16) -> {dst}")
+    return dst
+
+
+def main(argv: Sequence[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="r2c export policy",
+        description="Copy a LeRobot policy trained by lerobot-train into a shippable folder (float16 weights), "
+        "optionally with training-camera reference frames.",
+    )
+    parser.add_argument("src", type=Path, help="training output folder, or its pretrained_model folder")
+    parser.add_argument("dst", type=Path, help="folder to write (replaced), e.g. export/policy-libero")
+    parser.add_argument("--references", type=Path, default=None, help="LeRobot dataset to take reference frames from")
+    parser.add_argument("--count", type=int, default=16, help="reference frames to keep (default %(default)s)")
+    args = parser.parse_args(list(argv))
+    if args.count < 1:
+        raise R2CError("--count must be at least 1.")
+    export_policy(args.src, args.dst, args.references, args.count)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,80 @@
+"""A LeRobot policy saved with ``save_pretrained`` (or by ``lerobot-train``), run on one observation at a time.
+
+Loads the policy class named in ``config.json`` with its saved pre/post-processor pipelines (normalisation
+statistics included), so the rollout feeds exactly what LeRobot's own evaluation would. Weights stored in half
+precision (the shipped ``export/policy-libero/``) are loaded into the policy's float32 parameters.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from r2c.errors import R2CError
+
+IMAGE_KEY = "observation.images.agentview"
+STATE_KEY = "observation.state"
+
+
+class LeRobotPolicy:
+    """``act(image, state) -> action`` around a saved LeRobot policy (CPU).
+
+    Args:
+        path: folder with ``config.json``, ``model.safetensors`` and the ``policy_preprocessor.json`` /
+            ``policy_postprocessor.json`` pipelines.
+        threads: torch intra-op threads (None: torch's default).
+    """
+
+    def __init__(self, path: str | Path, threads: int | None = None) -> None:
+        path = Path(path)
+        for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"):
+            if not (path / name).is_file():
+                raise R2CError(f"{path} is not a saved LeRobot policy: {name} is missing.")
+        logging.getLogger("lerobot").setLevel(logging.ERROR)
+        import torch
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+
+        if threads:
+            torch.set_num_threads(threads)
+        try:
+            kind = json.loads((path / "config.json").read_text())["type"]
+            self.policy = get_policy_class(kind).from_pretrained(str(path))
+            self.preprocess, self.postprocess = make_pre_post_processors(self.policy.config, pretrained_path=str(path))
+        except (OSError, ValueError, KeyError) as err:
+            raise R2CError(f"cannot load the policy in {path}: {err}") from err
+        self.policy.eval()
+        self.config = self.policy.config
+        missing = [k for k in (IMAGE_KEY, STATE_KEY) if k not in self.config.input_features]
+        if missing:
+            raise R2CError(f"the policy in {path} does not take {', '.join(missing)}.")
+        self.image_shape = tuple(self.config.input_features[IMAGE_KEY].shape)  # (C, H, W)
+        self._torch = torch
+
+    def reset(self) -> None:
+        """Forget queued actions (call at the start of every episode)."""
+        self.policy.reset()
+
+    def _batch(self, image: np.ndarray, state: np.ndarray) -> dict[str, Any]:
+        torch = self._torch
+        c, h, w = self.image_shape
+        if image.shape != (h, w, c) or image.dtype != np.uint8:
+            raise R2CError(f"the policy takes uint8 ({h}, {w}, {c}) images, got {image.dtype} {image.shape}.")
+        frame = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
+        obs = {IMAGE_KEY: frame[None], STATE_KEY: torch.from_numpy(np.asarray(state, np.float32))[None]}
+        return self.preprocess(obs)
+
+    def act(self, image: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """The next action (float32 (A,)) for a uint8 (H, W, 3) agentview image and the (S,) robot state."""
+        with self._torch.inference_mode():
+            action = self.policy.select_action(self._batch(image, state))
+            return self.postprocess(action)[0].cpu().numpy().astype(np.float32)
+
+    def chunk(self, image: np.ndarray, state: np.ndarray) -> np.ndarray:
+        """The whole predicted action chunk (float32 (N, A)), without queueing (for asynchronous execution)."""
+        with self._torch.inference_mode():
+            rows = self.policy.predict_action_chunk(self._batch(image, state))[0]
+            return self.postprocess(rows).cpu().numpy().astype(np.float32)
