@@ -56,6 +56,14 @@ class RolloutConfig:
     seed: int
     models: dict[str, str]
     references: str
+    execution: tuple[str, ...] = ()
+    latency_ms: tuple[float, ...] = ()
+
+    def modes(self) -> list[tuple[str, float]]:
+        """(execution method, latency ms) pairs; ("direct", 0) = LeRobot's own action queue, no latency."""
+        if not self.execution:
+            return [("direct", 0.0)]
+        return [(m, lat) for m in self.execution for lat in self.latency_ms]
 
     def key(self) -> str:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:12]
@@ -154,10 +162,49 @@ class _Worker:
                 return T
         raise R2CError(f"found no unblocked camera {spec.displacement} m from the nominal one.")
 
+    def _direct(
+        self, task: Any, view_fn: Any, T_dst_src: np.ndarray, frames: list[np.ndarray] | None
+    ) -> dict[str, Any]:
+        """One episode with LeRobot's own action queue (``select_action`` every frame, no added latency)."""
+        from r2c.libero.expert import osc_from_target
+
+        cfg = self.config
+        steps_per_frame = cfg.control_freq // cfg.fps
+        self.policy.reset()
+        for frame in range(cfg.max_frames):
+            view = self.scene.render_rgbd(AGENTVIEW)
+            if frame == 0:
+                view_fn.start(view, T_dst_src)
+            image = view_fn(view)
+            if frames is not None:
+                frames.append(image)
+            action = self.policy.act(image, self.scene.joint_state())
+            for _ in range(steps_per_frame):
+                self.scene.step(osc_from_target(self.scene, action))
+            if task.touched():
+                return {"success": True, "frames": frame + 1, "completion_s": (frame + 1) / cfg.fps}
+        return {"success": False, "frames": cfg.max_frames, "completion_s": None}
+
+    def _executed(
+        self, task: Any, view_fn: Any, T_dst_src: np.ndarray, method: str, latency_ms: float
+    ) -> dict[str, Any]:
+        """One episode through r2c's asynchronous executor with ``method`` and a fixed inference latency."""
+        from r2c.libero.execution import run_execution
+
+        cfg = self.config
+        result = run_execution(
+            self.scene, task, view_fn, self.policy, T_dst_src, method, latency_ms / 1000.0,
+            cfg.max_frames / cfg.fps, cfg.fps, cfg.control_freq,
+        )  # fmt: skip
+        return {
+            "success": result.success, "frames": round(result.completion_s * cfg.fps),
+            "completion_s": result.completion_s if result.success else None, "idle_s": result.idle_s,
+            "rejections": result.rejections, "arrivals": result.arrivals,
+        }  # fmt: skip
+
     def run(self, spec: EpisodeSpec, video_conditions: Sequence[str] = ()) -> list[dict[str, Any]]:
         """Run every condition on the episode ``spec``; returns one record per condition."""
         from r2c.libero.demos import start_touch_episode
-        from r2c.libero.expert import osc_from_target
         from r2c.libero.selection import EpisodePlan
 
         cfg = self.config
@@ -168,34 +215,24 @@ class _Worker:
         T_nom = self.scene.pose(AGENTVIEW)
         T_cam = self._camera(spec)
         T_dst_src = np.linalg.inv(T_nom) @ T_cam
-        steps_per_frame = cfg.control_freq // cfg.fps
         records = []
         for name, view_fn in self.views.items():
-            self.scene.set_state(sim_state)
-            self.scene.set_pose(AGENTVIEW, T_cam)
-            self.policy.reset()
-            frames: list[np.ndarray] = []
-            started, touched_at = time.perf_counter(), None
-            for frame in range(cfg.max_frames):
-                view = self.scene.render_rgbd(AGENTVIEW)
-                if frame == 0:
-                    view_fn.start(view, T_dst_src)
-                image = view_fn(view)
-                if name in video_conditions:
-                    frames.append(image)
-                action = self.policy.act(image, self.scene.joint_state())
-                for _ in range(steps_per_frame):
-                    self.scene.step(osc_from_target(self.scene, action))
-                if task.touched():
-                    touched_at = frame
-                    break
-            records.append({
-                "condition": name, "displacement": spec.displacement, "episode": spec.index, "init_state": state,
-                "success": touched_at is not None, "frames": frame + 1,
-                "seconds": round(time.perf_counter() - started, 2),
-                "camera_moved_m": round(float(np.linalg.norm(T_cam[:3, 3] - T_nom[:3, 3])), 4),
-                **view_fn.summary(), "_video": frames,
-            })  # fmt: skip
+            for mode, latency_ms in cfg.modes():
+                self.scene.set_state(sim_state)
+                self.scene.set_pose(AGENTVIEW, T_cam)
+                started = time.perf_counter()
+                frames: list[np.ndarray] = []
+                if mode == "direct":
+                    outcome = self._direct(task, view_fn, T_dst_src, frames if name in video_conditions else None)
+                else:
+                    outcome = self._executed(task, view_fn, T_dst_src, mode, latency_ms)
+                records.append({
+                    "condition": name, "mode": mode, "latency_ms": latency_ms, "displacement": spec.displacement,
+                    "episode": spec.index, "init_state": state, **outcome,
+                    "seconds": round(time.perf_counter() - started, 2),
+                    "camera_moved_m": round(float(np.linalg.norm(T_cam[:3, 3] - T_nom[:3, 3])), 4),
+                    **view_fn.summary(), "_video": frames,
+                })  # fmt: skip
         return records
 
 
@@ -220,9 +257,24 @@ def summarise(records: list[dict[str, Any]], config: RolloutConfig) -> dict[str,
     interval: dict[str, dict[str, list[float]]] = {}
     counts: dict[str, dict[str, int]] = {}
     pose: dict[str, dict[str, dict[str, float | None]]] = {}
+    execution: dict[str, dict[str, dict[str, dict[str, float | int | None]]]] = {}
     for name in config.conditions:
         for d in config.displacements:
-            rows = [r for r in records if r["condition"] == name and r["displacement"] == d]
+            cell = [r for r in records if r["condition"] == name and r["displacement"] == d]
+            for mode, latency in config.modes():
+                if mode == "direct":
+                    continue
+                rows = [r for r in cell if r.get("mode") == mode and r.get("latency_ms") == latency]
+                if rows:
+                    done = [r["completion_s"] for r in rows if r["success"]]
+                    execution.setdefault(name, {}).setdefault(f"{d:.1f}", {})[f"{mode}@{latency:g}ms"] = {
+                        "success": round(sum(bool(r["success"]) for r in rows) / len(rows), 4),
+                        "completion_s": round(float(np.mean(done)), 3) if done else None,
+                        "idle_s": round(float(np.mean([r["idle_s"] for r in rows])), 3),
+                        "rejections": round(float(np.mean([r["rejections"] for r in rows])), 2),
+                        "n": len(rows),
+                    }
+            rows = [r for r in cell if r.get("mode", "direct") == "direct"]
             if not rows:
                 continue
             key = f"{d:.1f}"
@@ -245,6 +297,7 @@ def summarise(records: list[dict[str, Any]], config: RolloutConfig) -> dict[str,
         "interval95": interval,
         "counts": counts,
         "pose": pose,
+        "execution": execution,
         "config": asdict(config),
     }
 
@@ -267,6 +320,18 @@ def markdown_table(summary: dict[str, Any], config: RolloutConfig) -> str:
     n = summary["episodes"]
     lines.append("")
     lines.append(f"Success rate over {n} episodes per cell (Wilson 95 % interval); same episodes in every condition.")
+    if summary.get("execution"):
+        lines += ["", "| condition | displacement | execution | success | completion (s) | idle (s) | rejected |",
+                  "|---|---|---|---|---|---|---|"]  # fmt: skip
+        for name, by_d in summary["execution"].items():
+            for d, by_mode in by_d.items():
+                for mode, m in by_mode.items():
+                    done = "-" if m["completion_s"] is None else f"{m['completion_s']:.2f}"
+                    lines.append(
+                        f"| {name} | {d} m | {mode} | {100 * m['success']:.0f} % | {done} | {m['idle_s']:.2f} "
+                        f"| {m['rejections']:.1f} |"
+                    )
+        lines.append("Completion: mean over successful episodes of the time to the touch (simulated clock).")
     return "\n".join(lines) + "\n"
 
 
@@ -344,6 +409,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--references", type=Path, default=None,
         help="training-camera frames (PNG folder or LeRobot dataset); default: the policy's references/ folder",
     )  # fmt: skip
+    parser.add_argument(
+        "--execution", nargs="+", default=[], metavar="METHOD",
+        help="run through r2c's asynchronous executor instead: sync, skip and/or etca (needs --latency-ms)",
+    )  # fmt: skip
+    parser.add_argument("--latency-ms", nargs="+", type=float, default=[], help="inference latencies to inject (ms)")
     parser.add_argument("--videos", type=int, default=2, help="episodes saved as videos per displacement")
     parser.add_argument("--workers", type=int, default=1, help="simulator processes (default %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of placements and camera positions")
@@ -367,6 +437,13 @@ def _validate(args: argparse.Namespace) -> RolloutConfig:
             if not path.is_file():
                 raise R2CError(f"R2C model {path} does not exist (needed by condition '{method}').")
             models[method] = str(path)
+    from r2c.libero.execution import EXECUTION_METHODS
+
+    bad = [m for m in args.execution if m not in EXECUTION_METHODS]
+    if bad:
+        raise R2CError(f"unknown execution method '{bad[0]}'; choose from: {', '.join(EXECUTION_METHODS)}.")
+    if bool(args.execution) != bool(args.latency_ms) or any(not 0 <= lat <= 10000 for lat in args.latency_ms):
+        raise R2CError("--execution and --latency-ms go together; latencies are 0..10000 ms.")
     references = args.references or args.policy / "references"
     resolve_task(args.suite, args.task)
     states = tuple(parse_index_list(args.init_states, "initial state"))
@@ -374,7 +451,8 @@ def _validate(args: argparse.Namespace) -> RolloutConfig:
         policy=str(args.policy), suite=args.suite, task=args.task, init_states=states, episodes=args.episodes,
         displacements=tuple(round(float(d), 3) for d in args.displacements),
         conditions=tuple(dict.fromkeys(args.conditions)), max_frames=args.max_frames, fps=10, control_freq=20,
-        seed=args.seed, models=models, references=str(references),
+        seed=args.seed, models=models, references=str(references), execution=tuple(dict.fromkeys(args.execution)),
+        latency_ms=tuple(dict.fromkeys(float(x) for x in args.latency_ms)),
     )  # fmt: skip
 
 
@@ -401,8 +479,8 @@ def run(config: RolloutConfig, out: Path, workers: int = 1, videos: int = 2, qui
     log = out / EPISODES_FILE
     records = _done(log, key)
     have = {(r["displacement"], r["episode"]) for r in records}
-    conds = set(config.conditions)
-    have = {k for k in have if {r["condition"] for r in records if (r["displacement"], r["episode"]) == k} >= conds}
+    per_spec = len(config.conditions) * len(config.modes())
+    have = {k for k in have if sum((r["displacement"], r["episode"]) == k for r in records) >= per_spec}
     records = [r for r in records if (r["displacement"], r["episode"]) in have]
     specs = [EpisodeSpec(d, k) for d in config.displacements for k in range(config.episodes) if (d, k) not in have]
     jobs = [(s, config.conditions if s.index < videos else ()) for s in specs]
@@ -412,8 +490,12 @@ def run(config: RolloutConfig, out: Path, workers: int = 1, videos: int = 2, qui
     def results() -> Iterator[list[dict[str, Any]]]:
         if workers == 1:
             _init_worker(config)
-            for job in jobs:
-                yield _run_spec(job)
+            try:
+                for job in jobs:
+                    yield _run_spec(job)
+            finally:
+                if _WORKER is not None:
+                    _WORKER.scene.close()
         else:
             import multiprocessing as mp
 
@@ -437,7 +519,8 @@ def run(config: RolloutConfig, out: Path, workers: int = 1, videos: int = 2, qui
     summary = summarise(records, config)
     atomic_write_json(out / "rollout.json", summary)
     atomic_write_text(out / "table.md", markdown_table(summary, config))
-    _plot(summary, config, out / "success.png")
+    if summary["success"]:
+        _plot(summary, config, out / "success.png")
     return summary
 
 
