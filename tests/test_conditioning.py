@@ -157,3 +157,29 @@ def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> No
     np.testing.assert_array_equal(c.image, b.image)
     with pytest.raises(R2CError, match="uint8 \\(40, 48, 3\\)"):
         with_ref.set_reference(reference[:, :10])
+
+
+def test_pipeline_falls_back_to_the_image_only_model_without_a_usable_reference(
+    ref_onnx: tuple[Path, NAFNet],
+) -> None:
+    path, _ = ref_onnx
+    shipped_mask = Path(__file__).resolve().parents[1] / "export" / "r2c-fast-mask-libero.onnx"
+    h, w = 40, 48
+    k = np.array([[50.0, 0, (w - 1) / 2], [0, 50.0, (h - 1) / 2], [0, 0, 1]])
+    move = np.eye(4)
+    move[0, 3] = 0.05
+    rng = np.random.default_rng(2)
+    rgb = (rng.random((h, w, 3)) * 255).astype(np.uint8)
+    depth = np.full((h, w), 1.0, np.float32)
+    cal = Calibration(k, k, move, (h, w))
+    fallback = Restorer(shipped_mask)
+    pipe = RestorePipeline(path, cal, fallback=fallback, reference=np.full((h, w, 3), 90, np.uint8))
+    got = pipe.step(rgb, depth, return_intermediate=True)
+    assert got.fallback_used and not got.reference_used
+    np.testing.assert_array_equal(got.image, fallback.restore(got.rerender, valid=got.valid))
+    rendered = pipe.rerender(rgb, depth)
+    pipe.set_reference(np.where(rendered.valid[..., None], rendered.image, np.uint8(128)))
+    fitted = pipe.step(rgb, depth)
+    assert fitted.reference_used and not fitted.fallback_used
+    with pytest.raises(R2CError, match="image-only"):
+        RestorePipeline(path, cal, fallback=path)

@@ -30,6 +30,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--family", default=None, help="only this family (shift, orbit, distance, yawpitch)")
     parser.add_argument("--displacements", type=float, nargs="+", default=None, help="only these displacements (m)")
     parser.add_argument("--grids", type=int, default=1, help="example grids per displacement")
+    parser.add_argument(
+        "--fallback-model", type=Path, default=None,
+        help="image-only ONNX model that restores the views a reference-guided --model gets no usable reference "
+        "for (as RestorePipeline(fallback=...) does)",
+    )  # fmt: skip
     return parser
 
 
@@ -74,10 +79,15 @@ def main(argv: Sequence[str]) -> int:
     if len(shiftset) == 0:
         raise _no_views(shiftset, args.shiftset, args.family, args.displacements)
     restorer = Restorer(args.model, threads=args.threads) if args.model is not None else None
+    fallback = None
+    if args.fallback_model is not None:
+        fallback = Restorer(args.fallback_model, threads=args.threads)
+        if "reference" in fallback.inputs or restorer is None or "reference" not in restorer.inputs:
+            raise R2CError("--fallback-model must be an image-only model beside a reference-guided --model.")
     # Written into a fresh sibling folder that replaces --out only when everything is written: a failed run
     # leaves the previous results whole, never a mix of two runs.
     with replaced_folder(out) as staging:
-        rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids)
+        rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback)
         write_reports(rows, staging)
     print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")

@@ -71,25 +71,29 @@ def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> n
 
 def restore_outputs(
     restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem,
-    min_agreement: float = MIN_REFERENCE_AGREEMENT,
+    min_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
 ) -> dict[str, np.ndarray]:
     """The model's methods for one view: ``r2c`` for an image-only model; for a reference-guided one ``r2c`` (the
     scene's first reference; only when the scene has references), ``r2c-unrelated`` (another task's reference;
     only when the set has one) and ``r2c-noref`` (no reference). A model that takes the mask gets ``valid``.
     References pass the same agreement gate as in ``RestorePipeline`` (``usable_reference``): one that does not
-    fit the view is not given to the model (``min_agreement`` 0 turns the gate off)."""
+    fit the view is not given to the model (``min_agreement`` 0 turns the gate off). With an image-only
+    ``fallback`` model, a view left without a usable reference is restored by it, as ``RestorePipeline`` does."""
     inputs = getattr(restorer, "inputs", ("image",))  # duck-typed restorers may predate the inputs
     extra = {"valid": valid} if "valid" in inputs else {}
     if "reference" not in inputs:
         return {"r2c": restorer.restore(image, **extra)}
+    def run(reference: np.ndarray | None) -> np.ndarray:
+        if reference is None and fallback is not None:
+            return fallback.restore(image, valid=valid)
+        return restorer.restore(image, reference=reference, **extra)
+
     out = {}
     if view.references:
-        reference, _ = usable_reference(image, valid, view.references[0], min_agreement)
-        out["r2c"] = restorer.restore(image, reference=reference, **extra)
+        out["r2c"] = run(usable_reference(image, valid, view.references[0], min_agreement)[0])
     if view.unrelated_reference is not None:
-        reference, _ = usable_reference(image, valid, view.unrelated_reference, min_agreement)
-        out["r2c-unrelated"] = restorer.restore(image, reference=reference, **extra)
-    out["r2c-noref"] = restorer.restore(image, reference=None, **extra)
+        out["r2c-unrelated"] = run(usable_reference(image, valid, view.unrelated_reference, min_agreement)[0])
+    out["r2c-noref"] = run(None)
     return out
 
 
@@ -101,7 +105,7 @@ def _grid(images: list[np.ndarray]) -> np.ndarray:
 
 def evaluate(
     shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per_group: int = 1,
-    min_reference_agreement: float = MIN_REFERENCE_AGREEMENT,
+    min_reference_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
 ) -> list[Row]:
     """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows.
 
@@ -121,7 +125,7 @@ def evaluate(
             outputs["ref-fill"] = ref_fill(render.image, missing, view.references[0])
         if restorer is not None:
             outputs.update(
-                restore_outputs(restorer, render.image, render.valid, view, min_reference_agreement)
+                restore_outputs(restorer, render.image, render.valid, view, min_reference_agreement, fallback)
             )
         for method, image in outputs.items():
             s = score(image, g0, missing)

@@ -91,6 +91,7 @@ class StepResult:
     reprojection: Reprojection | None = None
     reference_agreement: float | None = None  # the reference's agreement with the re-render (None: none given)
     reference_used: bool = False  # False when there was none or it did not fit the view (see usable_reference)
+    fallback_used: bool = False  # True when the pipeline's image-only fallback model restored this view
 
     @property
     def rerender(self) -> np.ndarray | None:
@@ -119,6 +120,9 @@ class RestorePipeline:
             another scene is never copied into the holes; ``StepResult.reference_used`` reports it.
         depth_cleaning: clean real sensor depth before the re-render (flying pixels, small holes;
             :func:`r2c.runtime.depth_clean.clean_depth`, ~5-7 ms CPU at 224x224); None = use it as it is.
+        fallback: an image-only model (a :class:`Restorer` or .onnx path) that restores the steps where a
+            reference-guided ``restorer`` gets no usable reference: such a model is trained for the
+            no-reference case only and does better there than the reference model run without one.
 
     The re-render's valid mask is passed to every model that takes one.
     """
@@ -134,12 +138,18 @@ class RestorePipeline:
         reference: np.ndarray | None = None,
         reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,
         depth_cleaning: DepthCleanConfig | None = None,
+        fallback: Restorer | str | os.PathLike[str] | None = None,
     ) -> None:
         self.reference_min_agreement = float(reference_min_agreement)
         self.depth_cleaning = depth_cleaning
         self.restorer = restorer if isinstance(restorer, Restorer) else Restorer(restorer, threads=threads)
         if not isinstance(calibration, Calibration):
             raise R2CError(f"calibration must be a Calibration, got {type(calibration).__name__}.")
+        if fallback is not None and not isinstance(fallback, Restorer):
+            fallback = Restorer(fallback, threads=threads)
+        self.fallback = fallback
+        if self.fallback is not None and "reference" in self.fallback.inputs:
+            raise R2CError("the fallback model must be an image-only model (it restores the steps with no reference).")
         self.calibration = calibration
         self.max_gap = max_gap
         self.depth_tolerance = depth_tolerance
@@ -191,14 +201,19 @@ class RestorePipeline:
             reference, agreement = usable_reference(
                 rendered.image, rendered.valid, self.reference, self.reference_min_agreement
             )
-        restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=reference)
+        fallback = self.fallback is not None and "reference" in self.restorer.inputs and reference is None
+        if fallback:
+            assert self.fallback is not None
+            restored = self.fallback.restore(rendered.image, valid=rendered.valid)
+        else:
+            restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=reference)
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - tc) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
         if self.depth_cleaning is not None:
             latency["clean"] = (tc - t0) * 1e3
         return StepResult(
             image=restored, latency_ms=latency, reprojection=rendered if return_intermediate else None,
-            reference_agreement=agreement, reference_used=reference is not None,
+            reference_agreement=agreement, reference_used=reference is not None, fallback_used=fallback,
         )  # fmt: skip
 
     __call__ = step
