@@ -182,3 +182,20 @@ def test_rollout_command_writes_the_contract(tmp_path: Path) -> None:
     assert len(lines) == 6
     assert main(args) == 0  # resumed: nothing to run again
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 6
+
+
+@pytest.mark.sim
+def test_demos_command_refuses_bad_input(tmp_path: Path) -> None:
+    pytest.importorskip("libero", reason="needs the sim extra")
+    from r2c.libero.demos import main, plan_demos
+
+    with pytest.raises(R2CError, match="held out"):
+        main(["--out", str(tmp_path / "d"), "--suite", "libero_90"])
+    with pytest.raises(R2CError, match="at least 1"):
+        main(["--out", str(tmp_path / "d"), "--repeats", "0"])
+    with pytest.raises(R2CError, match="out of range"):
+        main(["--out", str(tmp_path / "d"), "--init-states", "48-52"])
+    plans = plan_demos("libero_object", 0, [3, 4], 2, seed=0)
+    assert [p.init_state for p in plans] == [3, 3, 4, 4]
+    assert len({p.motion_seed for p in plans}) == 4  # every placement differs
+    assert plans == plan_demos("libero_object", 0, [3, 4], 2, seed=0)  # and is fixed by the seed

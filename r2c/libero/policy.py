@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +54,7 @@ class LeRobotPolicy:
             raise R2CError(f"the policy in {path} does not take {', '.join(missing)}.")
         self.image_shape = tuple(self.config.input_features[IMAGE_KEY].shape)  # (C, H, W)
         self._torch = torch
+        self.inference_ms: list[float] = []  # wall time of the calls that ran the network (not a queued action)
 
     def reset(self) -> None:
         """Forget queued actions (call at the start of every episode)."""
@@ -69,12 +71,21 @@ class LeRobotPolicy:
 
     def act(self, image: np.ndarray, state: np.ndarray) -> np.ndarray:
         """The next action (float32 (A,)) for a uint8 (H, W, 3) agentview image and the (S,) robot state."""
+        queue = getattr(self.policy, "_action_queue", None)
+        started = time.perf_counter()
         with self._torch.inference_mode():
+            infers = queue is None or len(queue) == 0
             action = self.policy.select_action(self._batch(image, state))
-            return self.postprocess(action)[0].cpu().numpy().astype(np.float32)
+            out = self.postprocess(action)[0].cpu().numpy().astype(np.float32)
+        if infers:
+            self.inference_ms.append((time.perf_counter() - started) * 1e3)
+        return out
 
     def chunk(self, image: np.ndarray, state: np.ndarray) -> np.ndarray:
         """The whole predicted action chunk (float32 (N, A)), without queueing (for asynchronous execution)."""
+        started = time.perf_counter()
         with self._torch.inference_mode():
             rows = self.policy.predict_action_chunk(self._batch(image, state))[0]
-            return self.postprocess(rows).cpu().numpy().astype(np.float32)
+            out = self.postprocess(rows).cpu().numpy().astype(np.float32)
+        self.inference_ms.append((time.perf_counter() - started) * 1e3)
+        return out

@@ -221,6 +221,7 @@ class _Worker:
                 self.scene.set_state(sim_state)
                 self.scene.set_pose(AGENTVIEW, T_cam)
                 started = time.perf_counter()
+                self.policy.inference_ms.clear()
                 frames: list[np.ndarray] = []
                 if mode == "direct":
                     outcome = self._direct(task, view_fn, T_dst_src, frames if name in video_conditions else None)
@@ -230,6 +231,8 @@ class _Worker:
                     "condition": name, "mode": mode, "latency_ms": latency_ms, "displacement": spec.displacement,
                     "episode": spec.index, "init_state": state, **outcome,
                     "seconds": round(time.perf_counter() - started, 2),
+                    "policy_ms_median": round(float(np.median(self.policy.inference_ms)), 2)
+                    if self.policy.inference_ms else None,
                     "camera_moved_m": round(float(np.linalg.norm(T_cam[:3, 3] - T_nom[:3, 3])), 4),
                     **view_fn.summary(), "_video": frames,
                 })  # fmt: skip
@@ -291,9 +294,19 @@ def summarise(records: list[dict[str, Any]], config: RolloutConfig) -> dict[str,
                     "median_translation_error_m": round(float(np.median([r["translation_error_m"] for r in ok])), 4)
                     if ok else None,
                 }  # fmt: skip
+    latency: dict[str, dict[str, float | None]] = {}
+    for name in config.conditions:
+        rows = [r for r in records if r["condition"] == name]
+        restore = [r["restore_ms_median"] for r in rows if r.get("restore_ms_median") is not None]
+        policy = [r["policy_ms_median"] for r in rows if r.get("policy_ms_median") is not None]
+        latency[name] = {
+            "view_ms": round(float(np.median(restore)), 2) if restore else None,
+            "policy_ms": round(float(np.median(policy)), 2) if policy else None,
+        }
     return {
         "episodes": config.episodes,
         "success": success,
+        "latency_ms": latency,
         "interval95": interval,
         "counts": counts,
         "pose": pose,
