@@ -18,6 +18,7 @@ _EXPORTS: dict[str, str] = {
     "R2CModule": "r2c.train.module",
     "R2CLoss": "r2c.losses.r2c_loss",
     "ShiftSet": "r2c.evaluation.shiftset",
+    "LeRobotPolicy": "r2c.libero.policy",
 }
 
 __all__ = ["__version__", *_EXPORTS]

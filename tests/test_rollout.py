@@ -199,3 +199,23 @@ def test_demos_command_refuses_bad_input(tmp_path: Path) -> None:
     assert [p.init_state for p in plans] == [3, 3, 4, 4]
     assert len({p.motion_seed for p in plans}) == 4  # every placement differs
     assert plans == plan_demos("libero_object", 0, [3, 4], 2, seed=0)  # and is fixed by the seed
+
+
+@pytest.mark.sim
+@pytest.mark.skipif(not SHIPPED_POLICY.is_dir(), reason="export/policy-libero is not shipped yet")
+def test_rollout_through_the_executor_reports_each_method(tmp_path: Path) -> None:
+    pytest.importorskip("libero", reason="needs the sim extra")
+    from r2c.libero.rollout import main
+
+    out = tmp_path / "lat"
+    args = [
+        "--episodes", "1", "--displacements", "0.0", "--conditions", "raw", "--execution", "sync", "etca",
+        "--latency-ms", "300", "--max-frames", "6", "--out", str(out), "--quiet",
+    ]  # fmt: skip
+    assert main(args) == 0
+    summary = json.loads((out / "rollout.json").read_text())
+    cell = summary["execution"]["raw"]["0.0"]
+    assert set(cell) == {"sync@300ms", "etca@300ms"}
+    # 300 ms at 10 Hz: a synchronous robot stands still for 3 ticks before its first chunk arrives.
+    assert cell["sync@300ms"]["idle_s"] >= 0.3 - 1e-9
+    assert summary["success"] == {}
