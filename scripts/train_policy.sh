@@ -10,7 +10,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=offline HF_HUB_OFFLINE=1
 PY=.venv/bin/python
-STEPS="${STEPS:-6000}"
+STEPS="${STEPS:-3000}"
 for part in "a 0-19" "b 20-39"; do
   set -- $part
   [ -d "datasets/demos-touch-$1" ] || .venv/bin/r2c libero demos --out "datasets/demos-touch-$1" --init-states "$2" \

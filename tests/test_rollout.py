@@ -137,6 +137,9 @@ def test_exported_policy_is_half_precision_and_acts_like_the_original(tmp_path: 
     with safe_open(str(dst / "model.safetensors"), "pt") as f:
         dtypes = {str(f.get_tensor(k).dtype) for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
     assert dtypes == {"torch.float16"}
+    from r2c.atomic import default_mode
+
+    assert (dst / "model.safetensors").stat().st_mode & 0o777 == default_mode()
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)
     state = rng.normal(size=9).astype(np.float32)

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from r2c.atomic import default_mode
 from r2c.errors import R2CError
 
 REQUIRED = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
@@ -64,6 +65,10 @@ def export_policy(src: Path, dst: Path, references: Path | None = None, count: i
             (tmp / "references").mkdir()
             for i, frame in enumerate(frames):
                 cv2.imwrite(str(tmp / "references" / f"{i:03d}.png"), np.ascontiguousarray(frame[:, :, ::-1]))
+        # LeRobot and safetensors write 0600 files; the export follows the umask like every r2c output.
+        for path in tmp.rglob("*"):
+            os.chmod(path, default_mode(folder=path.is_dir()))
+        os.chmod(tmp, default_mode(folder=True))
         old = dst.parent / f".{dst.name}.old-{os.getpid()}"
         if dst.exists():
             os.replace(dst, old)
