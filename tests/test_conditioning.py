@@ -131,21 +131,25 @@ def test_restorer_feeds_the_inputs_the_model_takes(ref_onnx: tuple[Path, NAFNet]
         restorer.restore_batch([image])
 
 
-def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> None:
-    path, _ = ref_onnx
+def _textured_wall(seed: int) -> tuple[tuple[int, int], np.ndarray, np.ndarray, Calibration]:
+    """A random-texture wall 1 m away seen by a camera moved 5 cm sideways: size, RGB, depth, calibration."""
     h, w = 40, 48
     k = np.array([[50.0, 0, (w - 1) / 2], [0, 50.0, (h - 1) / 2], [0, 0, 1]])
     move = np.eye(4)
     move[0, 3] = 0.05
-    rng = np.random.default_rng(1)
-    rgb = (rng.random((h, w, 3)) * 255).astype(np.uint8)
-    depth = np.full((h, w), 1.0, np.float32)
-    without = RestorePipeline(path, Calibration(k, k, move, (h, w)))
+    rgb = (np.random.default_rng(seed).random((h, w, 3)) * 255).astype(np.uint8)
+    return (h, w), rgb, np.full((h, w), 1.0, np.float32), Calibration(k, k, move, (h, w))
+
+
+def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> None:
+    path, _ = ref_onnx
+    (h, w), rgb, depth, cal = _textured_wall(seed=1)
+    without = RestorePipeline(path, cal)
     # The training camera's own view of the wall (holes aside) fits; something in it moved.
     rendered = without.rerender(rgb, depth)
     reference = np.where(rendered.valid[..., None], rendered.image, np.uint8(128))
     reference[5:12, 5:12] = 0
-    with_ref = RestorePipeline(path, Calibration(k, k, move, (h, w)), reference=reference)
+    with_ref = RestorePipeline(path, cal, reference=reference)
     a, b = with_ref.step(rgb, depth, return_intermediate=True), without.step(rgb, depth)
     assert (~a.valid).any() and not np.array_equal(a.image, b.image)
     assert a.reference_used and a.reference_agreement is not None and a.reference_agreement > 0.5
@@ -164,14 +168,7 @@ def test_pipeline_falls_back_to_the_image_only_model_without_a_usable_reference(
 ) -> None:
     path, _ = ref_onnx
     shipped_mask = Path(__file__).resolve().parents[1] / "export" / "r2c-fast-mask-libero.onnx"
-    h, w = 40, 48
-    k = np.array([[50.0, 0, (w - 1) / 2], [0, 50.0, (h - 1) / 2], [0, 0, 1]])
-    move = np.eye(4)
-    move[0, 3] = 0.05
-    rng = np.random.default_rng(2)
-    rgb = (rng.random((h, w, 3)) * 255).astype(np.uint8)
-    depth = np.full((h, w), 1.0, np.float32)
-    cal = Calibration(k, k, move, (h, w))
+    (h, w), rgb, depth, cal = _textured_wall(seed=2)
     fallback = Restorer(shipped_mask)
     pipe = RestorePipeline(path, cal, fallback=fallback, reference=np.full((h, w, 3), 90, np.uint8))
     got = pipe.step(rgb, depth, return_intermediate=True)
