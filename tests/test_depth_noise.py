@@ -119,7 +119,24 @@ def test_cleaning_leaves_clean_depth_alone() -> None:
     ramp = depth + np.linspace(0, 0.2, depth.shape[1], dtype=np.float32)  # a sloped wall and box
     for d in (depth, ramp):
         assert not flying_pixels(d).any()
-        np.testing.assert_array_equal(clean_depth(d, DepthCleanConfig(), rgb), d)
+        # The smoothing pass leaves a plane where it is, but at the image border (mirrored there) a slope of
+        # 2.1 mm per pixel may move by less than one pixel's worth.
+        np.testing.assert_allclose(clean_depth(d, DepthCleanConfig(), rgb), d, atol=2e-3)
+    np.testing.assert_array_equal(clean_depth(depth, DepthCleanConfig(), rgb), depth)
+
+
+def test_smoothing_lowers_axial_noise_without_mixing_surfaces() -> None:
+    from r2c.runtime.depth_clean import smooth_surfaces
+
+    _, depth = box_scene()
+    rng = np.random.default_rng(0)
+    noisy = (depth + rng.normal(0, 0.004, depth.shape)).astype(np.float32)
+    noisy[5:8, 5:8] = 0
+    out = smooth_surfaces(noisy)
+    assert np.abs(out - depth)[noisy > 0].std() < 0.6 * np.abs(noisy - depth)[noisy > 0].std()
+    assert np.all(out[5:8, 5:8] == 0)  # holes stay holes
+    assert np.abs(out - depth)[noisy > 0].max() < 0.05  # nothing pulled across the 1 m box edge
+    np.testing.assert_array_equal(smooth_surfaces(noisy, DepthCleanConfig(smooth_depth_sigma=0)), noisy)
 
 
 def test_holes_are_filled_only_when_small() -> None:

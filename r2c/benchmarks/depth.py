@@ -122,7 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--edge-fill", choices=EDGE_FILLS, default=DepthCleanConfig().edge_fill, help="holes at depth edges"
     )
-    parser.add_argument("--max-hole", type=int, default=DepthCleanConfig().max_hole, help="largest hole filled")
+    parser.add_argument(
+        "--max-hole", type=int, default=None, help="largest hole filled, pixels (default 0.5 %% of the image)"
+    )
     parser.add_argument("--no-flying", action="store_true", help="skip the flying-pixel pass of the cleaning")
     parser.add_argument("--json", type=Path, default=None, help="also write per-view figures as JSON")
     return parser

@@ -1,9 +1,9 @@
-"""Depth cleaning before reprojection: remove flying pixels, fill small holes (numpy + OpenCV only).
+"""Depth cleaning before reprojection: flying pixels, small holes, axial noise (numpy + OpenCV only).
 
 A real RGB-D camera's depth has pixels floating between a foreground and the background at every silhouette
 (flying pixels) and small holes (stereo shadows, dark or shiny spots). Re-rendered into another camera, a flying
 pixel becomes a speck of the wrong colour in mid-air, streaking the space between the two surfaces, and a hole
-becomes a missing pixel the restorer has to invent. :func:`clean_depth` runs two cheap passes:
+becomes a missing pixel the restorer has to invent. :func:`clean_depth` runs three cheap passes:
 
 1. **Flying pixels.** A pixel lies between two surfaces when its depth is farther than the nearest depth of its
    5x5 window *and* nearer than the farthest, both by more than ``flying_jump`` (relative), and few of its
@@ -22,6 +22,8 @@ becomes a missing pixel the restorer has to invent. :func:`clean_depth` runs two
    joins the background); ``"far"`` takes the farthest neighbour (the RealSense SDK's "farthest from around"
    hole filling; the fallback without RGB); ``"none"`` leaves such holes to the restorer. Larger holes are
    always left to the restorer.
+3. **Axial noise.** A 5x5 bilateral filter whose depth sigma (2 cm) keeps surfaces apart smooths the noise
+   within each surface (:func:`smooth_surfaces`); invalid pixels stay invalid.
 
 Cost: OpenCV morphology over the image plus work proportional to the flagged and hole pixels: about 2 ms for a
 noisy 128x128 frame and 5 ms at 224x224 on the development VM (see docs/runtime.md, "Real depth").
@@ -54,11 +56,16 @@ class DepthCleanConfig:
     min_support: a pixel between two surfaces is removed only when fewer than this many of its 8 neighbours
         lie within ``support_tolerance`` (relative) of its depth (0: no support test).
     support_tolerance: relative depth difference of a supporting neighbour (0.01 = 1 %).
-    max_hole: largest hole (8-connected invalid pixels) that is filled; 0 fills none.
+    max_hole: largest hole (8-connected invalid pixels) that is filled; 0 fills none; None (default): 0.5 % of
+        the image's pixels, at least 16 (82 at 128x128, 251 at 224x224): sensor hole clumps grow with the
+        resolution, and a fixed 16 left most of them open at 224x224 (docs/runtime.md).
     edge_jump: relative spread of the depths around a hole above which the hole touches a depth edge.
     edge_fill: how holes at a depth edge are filled: "guided" (each pixel takes the depth of the valid
         neighbour whose colour is closest to its own, so it joins the surface it shows; needs the RGB, else
         "far"), "far" (the farthest neighbour, i.e. the background) or "none" (left empty).
+    smooth_depth_sigma: last, an edge-preserving (bilateral, 5x5) smoothing of the axial noise: neighbours whose
+        depth differs by much more than this (metres) do not mix, so surfaces never blend; 0 turns it off.
+    smooth_space_sigma: spatial width of that smoothing, pixels.
     """
 
     remove_flying: bool = True
@@ -67,9 +74,11 @@ class DepthCleanConfig:
     flying_jump: float = 0.02
     min_support: int = 2
     support_tolerance: float = 0.01
-    max_hole: int = 16
+    max_hole: int | None = None
     edge_jump: float = 0.03
     edge_fill: str = "guided"
+    smooth_depth_sigma: float = 0.02
+    smooth_space_sigma: float = 3.0
 
     def __post_init__(self) -> None:
         if self.flying_window < 3 or self.flying_window % 2 == 0:
@@ -78,14 +87,25 @@ class DepthCleanConfig:
             raise R2CError("flying_jump and edge_jump are relative depth differences in (0, 1).")
         if self.flying_fix not in ("snap", "remove"):
             raise R2CError(f"flying_fix must be 'snap' or 'remove', got {self.flying_fix!r}.")
-        if self.max_hole < 0:
+        if self.max_hole is not None and self.max_hole < 0:
             raise R2CError(f"max_hole must not be negative, got {self.max_hole!r}.")
+        if not (self.smooth_depth_sigma >= 0 and self.smooth_space_sigma > 0):
+            raise R2CError("smooth_depth_sigma must be >= 0 (metres) and smooth_space_sigma > 0 (pixels).")
         if self.edge_fill not in EDGE_FILLS:
             raise R2CError(f"edge_fill must be one of {', '.join(EDGE_FILLS)}, got {self.edge_fill!r}.")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def hole_limit(self, shape: tuple[int, ...]) -> int:
+        """The largest hole filled in an image of ``shape`` (H, W, ...), in pixels."""
+        if self.max_hole is not None:
+            return int(self.max_hole)
+        return max(MIN_HOLE_LIMIT, round(HOLE_SHARE * shape[0] * shape[1]))
+
+
+HOLE_SHARE = 0.005  # default largest filled hole, as a share of the image's pixels
+MIN_HOLE_LIMIT = 16
 
 # The 8 neighbours as (row, column) offsets.
 _NEIGHBOURS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])
@@ -177,10 +197,11 @@ def fill_small_holes(
     config = config or DepthCleanConfig()
     out = depth.copy()
     invalid = (depth <= 0).astype(np.uint8)
-    if config.max_hole <= 0 or not invalid.any():
+    limit = config.hole_limit(depth.shape)
+    if limit <= 0 or not invalid.any():
         return out
     count, labels, stats, _ = cv2.connectedComponentsWithStats(invalid, connectivity=8)
-    small = stats[:, cv2.CC_STAT_AREA] <= config.max_hole
+    small = stats[:, cv2.CC_STAT_AREA] <= limit
     small[0] = False  # label 0 is the valid area
     if not small[1:].any():
         return out
@@ -201,7 +222,7 @@ def fill_small_holes(
     padded[1:-1, 1:-1] = out
     colour = _padded_colour(rgb) if config.edge_fill == "guided" else None
     # Ring by ring: pixels with a valid neighbour are filled from the current valid neighbours only.
-    for _ in range(config.max_hole):
+    for _ in range(limit):
         rows, cols = np.nonzero(todo)
         if rows.size == 0:
             break
@@ -227,7 +248,7 @@ def fill_small_holes(
 def clean_depth(
     depth: np.ndarray, config: DepthCleanConfig | None = None, rgb: np.ndarray | None = None
 ) -> np.ndarray:
-    """Remove flying pixels, then fill small holes (see the module docstring).
+    """Remove flying pixels, fill small holes, smooth the axial noise within surfaces (module docstring).
 
     Args:
         depth: float (H, W) or (H, W, 1) z-depth in metres; <= 0, NaN and inf are invalid.
@@ -250,4 +271,16 @@ def clean_depth(
     if config.remove_flying:
         flying = flying_pixels(z, config)
         z = snap_to_surface(z, flying, rgb) if config.flying_fix == "snap" else np.where(flying, 0, z)
-    return fill_small_holes(z, config, rgb)
+    z = fill_small_holes(z, config, rgb)
+    return smooth_surfaces(z, config)
+
+
+def smooth_surfaces(depth: np.ndarray, config: DepthCleanConfig | None = None) -> np.ndarray:
+    """Bilateral smoothing of a float32 (H, W) depth map (metres, 0 = invalid) that never mixes surfaces or
+    fills holes (a new array). Real sensors' axial noise is the largest cost the other passes leave (measured at
+    224x224, docs/runtime.md); it reaches sub-pixel parallax errors in the re-render."""
+    config = config or DepthCleanConfig()
+    if config.smooth_depth_sigma <= 0:
+        return depth.copy()
+    out = cv2.bilateralFilter(depth, 5, config.smooth_depth_sigma, config.smooth_space_sigma)
+    return np.where(depth > 0, out, 0).astype(np.float32)
