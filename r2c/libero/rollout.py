@@ -58,6 +58,7 @@ class RolloutConfig:
     references: str
     execution: tuple[str, ...] = ()
     latency_ms: tuple[float, ...] = ()
+    pose_references: int = 2
 
     def modes(self) -> list[tuple[str, float]]:
         """(execution method, latency ms) pairs; ("direct", 0) = LeRobot's own action queue, no latency."""
@@ -143,7 +144,9 @@ class _Worker:
         self.views = {}
         for name in config.conditions:
             method, _ = parse_condition(name)
-            self.views[name] = ViewCondition(name, K, self.size, restorers.get(method), references)
+            self.views[name] = ViewCondition(
+                name, K, self.size, restorers.get(method), references, pose_references=config.pose_references
+            )
 
     def _camera(self, spec: EpisodeSpec) -> np.ndarray:
         """The moved camera's T_world_cam for this episode (nominal for 0 m), views the scene blocks skipped."""
@@ -427,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="run through r2c's asynchronous executor instead: sync, skip and/or etca (needs --latency-ms)",
     )  # fmt: skip
     parser.add_argument("--latency-ms", nargs="+", type=float, default=[], help="inference latencies to inject (ms)")
+    parser.add_argument(
+        "--pose-references", type=int, default=2, help="reference frames the pose estimator matches (default 2)"
+    )
     parser.add_argument("--videos", type=int, default=2, help="episodes saved as videos per displacement")
     parser.add_argument("--workers", type=int, default=1, help="simulator processes (default %(default)s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of placements and camera positions")
@@ -439,8 +445,8 @@ def _validate(args: argparse.Namespace) -> RolloutConfig:
 
     if not args.policy.is_dir():
         raise R2CError(f"policy folder {args.policy} does not exist.")
-    if args.episodes < 1 or args.max_frames < 1 or args.workers < 1:
-        raise R2CError("--episodes, --max-frames and --workers must be at least 1.")
+    if min(args.episodes, args.max_frames, args.workers, args.pose_references) < 1:
+        raise R2CError("--episodes, --max-frames, --workers and --pose-references must be at least 1.")
     if any(not 0 <= d <= 2 for d in args.displacements):
         raise R2CError("--displacements must be between 0 and 2 metres.")
     methods = {parse_condition(c)[0] for c in args.conditions}
@@ -465,7 +471,7 @@ def _validate(args: argparse.Namespace) -> RolloutConfig:
         displacements=tuple(round(float(d), 3) for d in args.displacements),
         conditions=tuple(dict.fromkeys(args.conditions)), max_frames=args.max_frames, fps=10, control_freq=20,
         seed=args.seed, models=models, references=str(references), execution=tuple(dict.fromkeys(args.execution)),
-        latency_ms=tuple(dict.fromkeys(float(x) for x in args.latency_ms)),
+        latency_ms=tuple(dict.fromkeys(float(x) for x in args.latency_ms)), pose_references=args.pose_references,
     )  # fmt: skip
 
 
