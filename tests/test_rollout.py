@@ -222,3 +222,20 @@ def test_rollout_through_the_executor_reports_each_method(tmp_path: Path) -> Non
     # 300 ms at 10 Hz: a synchronous robot stands still for 3 ticks before its first chunk arrives.
     assert cell["sync@300ms"]["idle_s"] >= 0.3 - 1e-9
     assert summary["success"] == {}
+
+
+@pytest.mark.sim
+def test_demos_record_touches_and_names_the_absolute_targets(tmp_path: Path) -> None:
+    pytest.importorskip("libero", reason="needs the sim extra")
+    from r2c.libero.demos import main
+
+    out = tmp_path / "demos"
+    assert main(["--out", str(out), "--init-states", "0", "--frames", "30", "--size", "64", "64", "--quiet"]) == 0
+    meta = json.loads((out / "meta" / "r2c_recording.json").read_text())
+    assert meta["tool"] == "r2c libero demos"
+    assert "absolute end-effector target" in meta["conventions"]["action"]
+    episode = meta["episodes"][0]
+    assert episode["touched_frame"] is not None and episode["frames"] == episode["touched_frame"] + 4
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["features"]["action"]["names"] == ["x", "y", "z", "rx", "ry", "rz", "gripper"]
+    assert "observation.depth.agentview" in info["features"]

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -155,12 +154,12 @@ def main(argv: Sequence[str]) -> int:
         "(rad, world), gripper -1 open / +1 closed; r2c.libero.expert.osc_from_target turns it into OSC_POSE",
     }
     record(
-        replace(config),
+        config,
         argv=["r2c", "libero", "demos", *argv],
         quiet=args.quiet,
         episode_fn=demo_episode,
         features=demo_features(config.height, config.width),
-        provenance={"tool": "r2c libero demos", "task": "touch", "conventions": conventions},
+        extra_provenance={"tool": "r2c libero demos", "task": "touch", "conventions": conventions},
     )
     return 0
 

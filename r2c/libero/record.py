@@ -194,12 +194,13 @@ def record(
     quiet: bool = False,
     episode_fn: EpisodeFn | None = None,
     features: dict[str, dict[str, Any]] | None = None,
-    provenance: dict[str, Any] | None = None,
+    extra_provenance: dict[str, Any] | None = None,
 ) -> Path:
     """Record the planned episodes into ``config.out`` (written in a temporary folder, renamed at the end).
 
     ``episode_fn`` drives one episode (default: the scripted smooth motion of :func:`record_episode`); ``features``
-    and ``provenance`` replace the default feature dictionary and add entries to ``meta/r2c_recording.json``.
+    replaces the default feature dictionary and ``extra_provenance`` adds or replaces entries of
+    ``meta/r2c_recording.json`` (its ``conventions`` replace the default ones).
     """
     from tqdm import tqdm
 
@@ -253,8 +254,8 @@ def record(
             "frames_per_episode": config.frames,
             "episodes": records,
             "versions": _versions(),
-            **(provenance or {}),
             "conventions": CONVENTIONS,
+            **(extra_provenance or {}),
         }
         atomic_write_json(tmp / PROVENANCE_FILE, provenance)
         with contextlib.suppress(OSError):  # lerobot's image staging folders are empty once videos are encoded
