@@ -20,6 +20,7 @@ from r2c.libero.env import RGBD
 from r2c.runtime.pipeline import Calibration, RestorePipeline
 from r2c.runtime.pose import estimate_pose, pose_error
 from r2c.runtime.reference import pick_reference
+from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
 
 # Restoration methods; each may run with the true or the estimated camera pose.
@@ -140,8 +141,6 @@ class ViewCondition:
             self.report.raw_frames += 1
             return view.rgb
         if self.method == "telea":
-            from r2c.runtime.reproject import reproject
-
             rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size)
             return telea(rendered.image, ~rendered.valid)
         assert self._pipeline is not None
