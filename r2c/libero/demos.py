@@ -19,7 +19,7 @@ import numpy as np
 
 from r2c.errors import R2CError
 from r2c.libero.env import AGENTVIEW, WRIST, LiberoScene, resolve_task
-from r2c.libero.expert import TARGET_ACTION_NAMES, TouchExpert, TouchTask, osc_from_target
+from r2c.libero.expert import TARGET_ACTION_NAMES, TouchExpert, osc_from_target, start_touch_episode
 from r2c.libero.record import (
     ACTION_KEY,
     CONVENTIONS,
@@ -41,15 +41,6 @@ HOLD_FRAMES = 3  # frames recorded after the touch, so a chunk learns to stay on
 def episode_seed(seed: int, init_state: int, repeat: int) -> int:
     """Seed of one demonstration (object placement and expert timing), independent of the other episodes."""
     return int(np.random.SeedSequence([seed, init_state, repeat, 7]).generate_state(1)[0])
-
-
-def start_touch_episode(scene: LiberoScene, plan: EpisodePlan) -> tuple[TouchTask, np.random.Generator]:
-    """Reset ``scene`` to the plan's initial state and place the object with the plan's seed."""
-    scene.reset(plan.init_state, seed=plan.motion_seed)
-    rng = np.random.default_rng(plan.motion_seed)
-    task = TouchTask(scene)
-    task.place_object(rng)
-    return task, rng
 
 
 def observe(scene: LiberoScene) -> dict[str, Any]:
@@ -74,7 +65,7 @@ def demo_episode(
     progress: Any = None,
 ) -> dict[str, Any]:
     """Record one expert episode (at most ``frames`` frames); returns the frame of the touch (or None)."""
-    task, rng = start_touch_episode(scene, plan)
+    task, rng = start_touch_episode(scene, plan.init_state, plan.motion_seed)
     expert = TouchExpert(task, rng)
     step, touched_at = 0, None
     for frame in range(frames):

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from r2c.errors import R2CError
-from r2c.libero.env import LiberoScene, rotation_log
+from r2c.libero.env import LiberoScene, axis_angle_matrix, rotation_log
 from r2c.libero.motion import osc_action
 
 # Names of the 7 columns of an absolute end-effector target action (world frame).
@@ -153,8 +153,6 @@ def target_action(pos: np.ndarray, rot: np.ndarray, gripper: float) -> np.ndarra
 
 def osc_from_target(scene: LiberoScene, action: np.ndarray) -> np.ndarray:
     """The OSC_POSE delta command (float32 (7,)) that drives the gripper towards an absolute target action."""
-    from r2c.libero.env import axis_angle_matrix
-
     a = np.asarray(action, dtype=np.float64)
     if a.shape != (7,) or not np.all(np.isfinite(a)):
         raise R2CError(f"an end-effector target action must be 7 finite numbers, got shape {a.shape}.")
@@ -169,14 +167,22 @@ def hold_action(scene: LiberoScene) -> np.ndarray:
     return osc_action(pos, rot, GRIPPER_CLOSED, pos, rot)
 
 
+def start_touch_episode(scene: LiberoScene, init_state: int, seed: int) -> tuple[TouchTask, np.random.Generator]:
+    """Reset ``scene`` to LIBERO initial state ``init_state`` and place the object with ``seed``; returns the task
+    and the generator, which goes on to draw the expert's timing."""
+    scene.reset(init_state, seed=seed)
+    rng = np.random.default_rng(seed)
+    task = TouchTask(scene)
+    task.place_object(rng)
+    return task, rng
+
+
 def expert_success_rate(scene: LiberoScene, states: list[int], seed: int, max_steps: int = 80) -> dict[str, Any]:
-    """Run the expert on ``states`` (one episode each) and report how often it touches the object."""
+    """Run the expert on ``states`` (one episode each, placement seed ``seed + state``) and report how often it
+    touches the object."""
     hits = 0
     for state in states:
-        rng = np.random.default_rng([seed, state])
-        scene.reset(state, seed=seed)
-        task = TouchTask(scene)
-        task.place_object(rng)
+        task, rng = start_touch_episode(scene, state, seed + state)
         expert = TouchExpert(task, rng)
         for step in range(max_steps):
             scene.step(osc_from_target(scene, expert.action(step)))

@@ -207,13 +207,11 @@ class _Worker:
 
     def run(self, spec: EpisodeSpec, video_conditions: Sequence[str] = ()) -> list[dict[str, Any]]:
         """Run every condition on the episode ``spec``; returns one record per condition."""
-        from r2c.libero.demos import start_touch_episode
-        from r2c.libero.selection import EpisodePlan
+        from r2c.libero.expert import start_touch_episode
 
         cfg = self.config
         state = cfg.init_states[spec.index % len(cfg.init_states)]
-        plan = EpisodePlan(cfg.suite, cfg.task, state, _seed(cfg.seed, spec.index, 1))
-        task, _ = start_touch_episode(self.scene, plan)
+        task, _ = start_touch_episode(self.scene, state, _seed(cfg.seed, spec.index, 1))
         sim_state = self.scene.get_state()
         T_nom = self.scene.pose(AGENTVIEW)
         T_cam = self._camera(spec)
