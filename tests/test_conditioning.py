@@ -180,3 +180,37 @@ def test_pipeline_falls_back_to_the_image_only_model_without_a_usable_reference(
     assert fitted.reference_used and not fitted.fallback_used
     with pytest.raises(R2CError, match="image-only"):
         RestorePipeline(path, cal, fallback=path)
+
+
+def test_training_starts_from_an_exported_model_or_any_weight_file(ref_onnx: tuple[Path, NAFNet],
+                                                                  tmp_path: Path) -> None:
+    from r2c.train import R2CModule
+    from r2c.train.init_weights import read_weights
+
+    path, net = ref_onnx
+    own = net.state_dict()
+    # The exported model's initialisers are the network's parameters, bit for bit.
+    from_onnx = read_weights(path)
+    assert sorted(from_onnx) == sorted(own)
+    for name, value in own.items():
+        torch.testing.assert_close(from_onnx[name], value, rtol=0, atol=0)
+    module = R2CModule(net={"preset": None, **net.config.to_dict()}, init_weights=str(path))
+    assert not torch.equal(module.net.intro.weight, net.intro.weight)  # read when training starts, not before
+    module.setup("fit")
+    for name, value in module.net.state_dict().items():
+        torch.testing.assert_close(value, own[name], rtol=0, atol=0)
+    # Lightning checkpoints (keys under "net.") and official NAFNet releases ("params") give the same dict.
+    torch.save({"state_dict": {f"net.{k}": v for k, v in own.items()} | {"other.x": torch.zeros(1)}},
+               tmp_path / "run.ckpt")
+    torch.save({"params": own}, tmp_path / "official.pth")
+    for name in ("run.ckpt", "official.pth"):
+        assert sorted(read_weights(tmp_path / name)) == sorted(own), name
+    (tmp_path / "broken.onnx").write_bytes(b"not a model")
+    with pytest.raises(R2CError, match="cannot read initial weights"):
+        read_weights(tmp_path / "broken.onnx")
+    with pytest.raises(R2CError, match="does not exist"):
+        read_weights(tmp_path / "missing.pth")
+    # A file for another architecture is refused before any training.
+    other = R2CModule(net="r2c-tiny", init_weights=str(path))
+    with pytest.raises(R2CError, match="does not fit|has shape"):
+        other.check_ready()

@@ -1,5 +1,23 @@
 """r2c.model: the NAFNet restorer and its named configurations."""
 
-from r2c.model.nafnet import DEFAULT_PRESET, PRESETS, NAFNet, NAFNetConfig, build_nafnet, preset_name, resolve_config
+from r2c.model.nafnet import (
+    DEFAULT_PRESET,
+    PRESETS,
+    NAFNet,
+    NAFNetConfig,
+    build_nafnet,
+    load_image_weights,
+    preset_name,
+    resolve_config,
+)
 
-__all__ = ["DEFAULT_PRESET", "PRESETS", "NAFNet", "NAFNetConfig", "build_nafnet", "preset_name", "resolve_config"]
+__all__ = [
+    "DEFAULT_PRESET",
+    "PRESETS",
+    "NAFNet",
+    "NAFNetConfig",
+    "build_nafnet",
+    "load_image_weights",
+    "preset_name",
+    "resolve_config",
+]

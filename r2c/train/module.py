@@ -24,7 +24,8 @@ from r2c.atomic import atomic_write_bytes, atomic_write_json
 from r2c.data.pair_store import encode_png
 from r2c.errors import R2CError
 from r2c.losses import R2CLoss, resolve_vgg16_weights
-from r2c.model import DEFAULT_PRESET, NAFNetConfig, build_nafnet, preset_name, resolve_config
+from r2c.model import DEFAULT_PRESET, NAFNetConfig, build_nafnet, load_image_weights, preset_name, resolve_config
+from r2c.train.init_weights import read_weights
 
 VAL_METRICS_FILE = "val_metrics.json"
 VAL_GRID_FILE = "val_grid.png"
@@ -43,6 +44,11 @@ class R2CModule(L.LightningModule):
         channels_last: use the channels_last memory format; None = on CUDA only (where it is faster).
         grid_images: validation frames shown in the input | output | target grid.
         lambda_ssim: weight of a 1 - SSIM structure term (0 = the paper's objective).
+        init_weights: start from these weights (an r2c checkpoint, an official NAFNet ``.pth``, a
+            ``.safetensors`` file or an exported r2c ``.onnx``; see :func:`r2c.train.init_weights.read_weights`);
+            an image-only file initialises a conditioned network's image path. Optimiser and schedule start
+            fresh; to continue a run with its optimiser, resume it with ``--ckpt_path`` instead. Read when
+            training starts (a resume's checkpoint then overrides them), so loading a checkpoint never needs it.
     """
 
     def __init__(
@@ -63,6 +69,7 @@ class R2CModule(L.LightningModule):
         channels_last: bool | None = None,
         grid_images: int = 4,
         lambda_ssim: float = 0.0,
+        init_weights: str | None = None,
     ) -> None:
         super().__init__()
         if min(lambda_pix, lambda_col, lambda_per, lambda_ssim, rho) < 0 or lr <= 0 or grid_images < 0:
@@ -104,6 +111,8 @@ class R2CModule(L.LightningModule):
         """Raise R2CError now if training would fail at setup (missing VGG weights)."""
         if self.hparams.lambda_per > 0:
             resolve_vgg16_weights(self.hparams.vgg_weights_path)
+        if self.hparams.get("init_weights"):
+            load_image_weights(build_nafnet(self.net.config), read_weights(self.hparams.init_weights))
 
     def build_criterion(self) -> R2CLoss:
         hp = self.hparams
@@ -114,6 +123,8 @@ class R2CModule(L.LightningModule):
         )
 
     def setup(self, stage: str) -> None:
+        if stage == "fit" and self.hparams.get("init_weights"):
+            load_image_weights(self.net, read_weights(self.hparams.init_weights))
         if stage == "fit" and self.criterion is None:
             self.criterion = self.build_criterion()
         flag = self.hparams.channels_last
