@@ -212,5 +212,5 @@ def test_training_starts_from_an_exported_model_or_any_weight_file(ref_onnx: tup
         read_weights(tmp_path / "missing.pth")
     # A file for another architecture is refused before any training.
     other = R2CModule(net="r2c-tiny", init_weights=str(path))
-    with pytest.raises(R2CError, match="does not fit|has shape"):
+    with pytest.raises(R2CError, match=r"does not fit|has shape"):
         other.check_ready()

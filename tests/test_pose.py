@@ -122,6 +122,10 @@ def test_markerless_pose_against_the_same_instant_is_accurate(shifts: ShiftSet) 
     rot, trans = pose_error(est.T_dst_src, item.T_dst_src)
     assert rot < 1.0 and trans < 0.01, (rot, trans)
     assert 0.5 <= est.confidence <= 1.0, est.reason
+    # Every refined first pose is reported with its confidence; the estimate is the most confident of them.
+    refined = est.details["refined"]
+    assert refined and max(c for _, c in refined) == est.confidence
+    assert any(np.array_equal(T, est.T_dst_src) for T, _ in refined)
     other = estimate_pose(item.shifted_rgb, item.depth, item.K_src, [item.unrelated_reference], item.K_dst)
     assert other.confidence < est.confidence - 0.3
 
@@ -176,9 +180,11 @@ def test_bench_summary_counts_accepted_but_wrong() -> None:
     rows = [
         {"displacement": 0.1, "ok": True, "confidence": 0.9, "rot_deg": 0.2, "trans_m": 0.003, "ms": 10.0},
         {"displacement": 0.1, "ok": True, "confidence": 0.7, "rot_deg": 3.0, "trans_m": 0.003, "ms": 10.0},
-        {"displacement": 0.1, "ok": False, "confidence": 0.1, "rot_deg": 9.0, "trans_m": 0.3, "ms": 10.0},
+        {"displacement": 0.1, "ok": False, "confidence": 0.1, "rot_deg": 9.0, "trans_m": 0.3, "ms": 10.0,
+         "reachable": True},  # a refused estimate whose other hypothesis was right
         {"displacement": 0.1, "ok": True, "confidence": 0.8, "rot_deg": 1.5, "trans_m": 0.01, "ms": 10.0},
     ]
     s = summarise(rows)[0]
     assert s["accepted"] == 0.75 and s["within_1deg_2cm"] == 0.25 and s["accepted_wrong"] == 0.25
+    assert s["reachable"] == 0.25
     assert summarise(rows, min_confidence=0.75)[0]["accepted_wrong"] == 0.0

@@ -4,7 +4,9 @@ Every view of the set is estimated from its own RGB-D and the scene's reference 
 initial states: objects and arm elsewhere; ``--references unrelated`` uses another task's instead, where every
 estimate should be refused). Printed per displacement (0.1 m bins): share accepted, median rotation /
 translation error of the accepted, share of *all* views accepted and within 1 deg and 2 cm, share of all views
-accepted but wrong (more than 2 deg or 5 cm off: the outcome that must stay rare), median time per estimate;
+accepted but wrong (more than 2 deg or 5 cm off: the outcome that must stay rare), share of all views where
+at least one refined first pose was within 1 deg and 2 cm, accepted or not ("reachable": what a perfect
+choice and confidence could accept; below it, the first poses are what fails), median time per estimate;
 and the restored PSNR (re-render + Telea inpainting against G0) with the estimated pose (accepted views) and
 with the true pose, on the same views.
 
@@ -30,6 +32,10 @@ from r2c.runtime.reproject import reproject
 
 WITHIN = (1.0, 0.02)  # deg, m: "right"
 WRONG = (2.0, 0.05)  # deg, m: accepted beyond either is "accepted but wrong"
+
+
+def _within(error: tuple[float, float]) -> bool:
+    return error[0] <= WITHIN[0] and error[1] <= WITHIN[1]
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -72,6 +78,7 @@ def run(
             "ok": bool(est.ok), "confidence": est.confidence, "rot_deg": rot, "trans_m": trans, "ms": ms,
             "agreement": est.agreement, "inliers": est.inliers, "coverage": est.coverage, "reason": est.reason,
             "first_inliers": est.details.get("first_inliers"),
+            "reachable": any(_within(pose_error(T, item.T_dst_src)) for T, _ in est.details.get("refined", [])),
         }
         if psnr:
             row["psnr_true"] = restored_psnr(item, item.T_dst_src)
@@ -97,7 +104,7 @@ def summarise(rows: list[dict[str, Any]], min_confidence: float | None = None) -
     out = []
     for name, group in [*sorted(bins.items()), ("all", rows)]:
         acc = [r for r in group if accepted(r)]
-        right = [r for r in acc if r["rot_deg"] <= WITHIN[0] and r["trans_m"] <= WITHIN[1]]
+        right = [r for r in acc if _within((r["rot_deg"], r["trans_m"]))]
         wrong = [r for r in acc if r["rot_deg"] > WRONG[0] or r["trans_m"] > WRONG[1]]
         pairs = [(r["psnr_est"], r["psnr_true"]) for r in acc if r.get("psnr_est") is not None]
         out.append({
@@ -105,6 +112,7 @@ def summarise(rows: list[dict[str, Any]], min_confidence: float | None = None) -
             "median_rot_deg": float(np.median([r["rot_deg"] for r in acc])) if acc else None,
             "median_trans_mm": float(np.median([r["trans_m"] for r in acc]) * 1e3) if acc else None,
             "within_1deg_2cm": len(right) / len(group), "accepted_wrong": len(wrong) / len(group),
+            "reachable": sum(bool(r.get("reachable")) for r in group) / len(group),
             "median_ms": float(np.median([r["ms"] for r in group])),
             "psnr_est": float(np.mean([p[0] for p in pairs])) if pairs else None,
             "psnr_true": float(np.mean([p[1] for p in pairs])) if pairs else None,
@@ -119,13 +127,14 @@ def _fmt(v: Any, spec: str) -> str:
 def markdown(summary: list[dict[str, Any]]) -> str:
     lines = [
         "| m | views | accepted | median rot / trans (accepted) | within 1 deg & 2 cm | accepted, wrong | "
-        "PSNR est / true pose | ms |",
-        "|---|---|---|---|---|---|---|---|",
+        "reachable | PSNR est / true pose | ms |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for s in summary:
         lines.append(
             f"| {s['displacement']} | {s['views']} | {s['accepted']:.0%} | {_fmt(s['median_rot_deg'], '.2f')} deg / "
             f"{_fmt(s['median_trans_mm'], '.1f')} mm | {s['within_1deg_2cm']:.0%} | {s['accepted_wrong']:.1%} | "
+            f"{s['reachable']:.0%} | "
             f"{_fmt(s['psnr_est'], '.2f')} / {_fmt(s['psnr_true'], '.2f')} | {s['median_ms']:.0f} |"
         )
     return "\n".join(lines)

@@ -78,7 +78,8 @@ class PoseEstimate:
         inliers: tracked correspondences that support the final pose.
         agreement: share of the final re-render's valid pixels that agree with the best reference, [0, 1].
         coverage: share of the training view covered by the final re-render, [0, 1].
-        details: timings (ms) and per-stage figures, for logs and benchmarks.
+        details: timings (ms) and per-stage figures, for logs and benchmarks; ``refined`` lists every refined
+            first pose as (T_dst_src, confidence), the chosen one among them.
     """
 
     T_dst_src: np.ndarray
@@ -536,9 +537,11 @@ class PoseEstimator:
                 details=details,
             )
         best: tuple[float, Any] | None = None
+        refined: list[tuple[np.ndarray, float]] = []
         for T0, n0 in cands:
             T, inl, spread, agree, cov = self._refine(rgb, depth, K_src, T0)
             conf = confidence_from(agree, inl, spread, cov)
+            refined.append((T, conf))
             if best is None or conf > best[0]:
                 best = (conf, (T, inl, spread, agree, cov, n0))
             if conf >= 0.9:
@@ -547,7 +550,7 @@ class PoseEstimator:
         conf, (T, inl, spread, agree, cov, n0) = best
         t3 = time.perf_counter()
         details.update(
-            first_inliers=n0, hypotheses=len(cands), spread=spread,
+            first_inliers=n0, hypotheses=len(cands), spread=spread, refined=refined,
             ms={"features": (t1 - t0) * 1e3, "first": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3,
                 "total": (t3 - t0) * 1e3},
         )
