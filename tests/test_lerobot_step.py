@@ -15,7 +15,7 @@ import r2c.lerobot  # registers r2c_restore
 from r2c.errors import R2CError
 from r2c.lerobot import R2CRestoreStep
 from r2c.lerobot.async_server import raw_observation_to_observation
-from r2c.lerobot.step import scale_intrinsics
+from r2c.runtime import scale_intrinsics
 
 MODEL = Path(__file__).resolve().parents[1] / "export" / "r2c-fast-libero.onnx"
 IMAGE = "observation.images.agentview"

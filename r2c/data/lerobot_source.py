@@ -494,15 +494,3 @@ def read_intrinsics(source: EpisodeSource, frame_indices: Sequence[int]) -> np.n
         raise EpisodeReadError(
             source.episode_index, source.data_file, f"{type(err).__name__}: {_first_line(err)}"
         ) from err
-
-
-def scale_intrinsics(k: np.ndarray, src_size: tuple[int, int], dst_size: tuple[int, int]) -> np.ndarray:
-    """K (3x3) of an image resized from ``src_size`` (H, W) to ``dst_size``, pixel centres at integers."""
-    sy, sx = dst_size[0] / src_size[0], dst_size[1] / src_size[1]
-    out = np.array(k, dtype=np.float64, copy=True)
-    out[0, 0] *= sx
-    out[0, 1] *= sx
-    out[0, 2] = (k[0, 2] + 0.5) * sx - 0.5
-    out[1, 1] *= sy
-    out[1, 2] = (k[1, 2] + 0.5) * sy - 0.5
-    return out

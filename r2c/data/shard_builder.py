@@ -28,11 +28,11 @@ from r2c.data.lerobot_source import (
     read_depth,
     read_frames,
     read_intrinsics,
-    scale_intrinsics,
 )
 from r2c.data.pair_store import Pair, ShardWriter, shard_dir
 from r2c.data.photometric import PhotometricConfig, apply_photometric
 from r2c.data.references import ReferencePick
+from r2c.runtime.reproject import scale_intrinsics
 
 # RNG streams (the fourth seed word) kept apart so adding a draw in one place never shifts another.
 STREAM_DEGRADE = 0

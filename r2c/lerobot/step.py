@@ -22,20 +22,13 @@ from r2c.errors import R2CError
 from r2c.lerobot.layout import depth_to_metres, images_to_uint8, uint8_to_images
 from r2c.runtime.pipeline import Calibration, RestorePipeline
 from r2c.runtime.reference import load_reference
+from r2c.runtime.reproject import scale_intrinsics
 
 REGISTRY_NAME = "r2c_restore"
 # Where the shifted camera's pose comes from. Only the calibration today; pose estimation
 # (r2c.runtime.estimate_pose from the live RGB-D and reference frames) will be another value here.
 POSE_SOURCES = ("calibration",)
 DEPTH_UNITS = {"m": 1.0, "mm": 1e-3}
-
-
-def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
-    """Intrinsics of an image resized from ``from_size`` to ``to_size`` (both (H, W)), pixel centres at integers:
-    u' = (u + 0.5) * s - 0.5, so fx' = s_x fx and cx' = s_x (cx + 0.5) - 0.5 (and likewise for y)."""
-    sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
-    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-    return S @ np.asarray(K, dtype=np.float64)
 
 
 def _calibration_of(value: Any) -> tuple[Calibration, str | dict[str, Any]]:

@@ -15,6 +15,7 @@ from r2c.runtime.reproject import reproject as reproject
 _EXPORTS: dict[str, str] = {
     "reproject": "r2c.runtime.reproject",
     "Reprojection": "r2c.runtime.reproject",
+    "scale_intrinsics": "r2c.runtime.reproject",
     "Restorer": "r2c.runtime.restorer",
     "ETCA": "r2c.runtime.etca",
     "ETCAConfig": "r2c.runtime.etca",

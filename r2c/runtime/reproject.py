@@ -100,6 +100,15 @@ class Reprojection:
 # ----------------------------------------------------------------------------------------------- validation
 
 
+def scale_intrinsics(K: np.ndarray, from_size: tuple[int, int], to_size: tuple[int, int]) -> np.ndarray:
+    """Intrinsics (float64 (3, 3)) of an image resized from ``from_size`` to ``to_size`` (both (H, W) pixels),
+    pixel centres at integers: u' = (u + 0.5) * s - 0.5, so fx' = s_x fx and cx' = s_x (cx + 0.5) - 0.5 (and
+    likewise for y)."""
+    sy, sx = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    S = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+    return S @ np.asarray(K, dtype=np.float64)
+
+
 def _check_matrix(name: str, m: object, shape: tuple[int, int]) -> np.ndarray:
     arr = np.asarray(m, dtype=np.float64)
     if arr.shape != shape:
