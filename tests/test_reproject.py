@@ -365,3 +365,44 @@ def test_millimetre_depth_passed_as_metres_warns(recwarn) -> None:
     assert not [w for w in recwarn if issubclass(w.category, DepthUnitWarning)]
     with pytest.warns(DepthUnitWarning, match="beyond 20 m.*metres"):
         reproject(**dict(GOOD, depth=np.full((6, 8), 1500.0, np.float32)))  # millimetres
+
+
+# ----------------------------------------------------------------------------------------------- visibility
+
+
+def test_visibility_check_drops_what_an_unseen_surface_hides() -> None:
+    # Rendered LIBERO views (shifts-mini): where the z-buffer shows a surface behind the one G0 sees (the
+    # moved camera never saw the nearer one), the check must find it; a camera that did not move, or only
+    # turned about its centre, sees along its own rays and loses nothing.
+    from pathlib import Path
+
+    from r2c.evaluation.shiftset import ShiftSet
+
+    shifts = ShiftSet(Path(__file__).resolve().parents[1] / "datasets" / "examples" / "shifts-mini")
+    flagged = flagged_behind = kept = kept_behind = 0
+    err_flagged, err_kept = [], []
+    for item in shifts:
+        size = item.nominal_rgb.shape[:2]
+        args = (item.shifted_rgb, item.depth, item.K_src, item.K_dst, item.T_dst_src, size)
+        plain, checked = reproject(*args), reproject(*args, visibility_check=True)
+        dropped = plain.valid & ~checked.valid
+        assert not (checked.valid & ~plain.valid).any()  # the check only removes pixels
+        assert (checked.image[dropped] == 0).all() and (checked.depth[dropped] == 0).all()
+        if item.family == "yawpitch" or item.displacement == 0.0:
+            assert not dropped.any(), item.item
+            continue
+        if item.family != "shift" or item.displacement < 0.25:
+            continue
+        behind = (plain.depth > 1.05 * item.nominal_depth) & (item.nominal_depth > 0)
+        err = np.abs(plain.image.astype(int) - item.nominal_rgb.astype(int)).mean(axis=2)
+        flagged += dropped.sum()
+        flagged_behind += (dropped & behind).sum()
+        kept += checked.valid.sum()
+        kept_behind += (checked.valid & behind).sum()
+        err_flagged.append(err[dropped])
+        err_kept.append(err[checked.valid])
+    assert flagged > 1000
+    # Half the dropped pixels show a surface behind G0's (the rest lie in the same unseen space), against a
+    # few percent of the kept ones; and what is dropped is far more wrong than what is kept.
+    assert flagged_behind / flagged > 0.4 and kept_behind / kept < 0.1
+    assert np.concatenate(err_flagged).mean() > 2 * np.concatenate(err_kept).mean()

@@ -35,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="image-only ONNX model that restores the views a reference-guided --model gets no usable reference "
         "for (as RestorePipeline(fallback=...) does)",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-visibility-check", action="store_true",
+        help="re-render with the plain z-buffer (figures before 2026-12-18) instead of dropping the pixels an "
+        "unseen surface may hide, as RestorePipeline does by default",
+    )  # fmt: skip
     return parser
 
 
@@ -87,7 +92,8 @@ def main(argv: Sequence[str]) -> int:
     # Written into a fresh sibling folder that replaces --out only when everything is written: a failed run
     # leaves the previous results whole, never a mix of two runs.
     with replaced_folder(out) as staging:
-        rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback)
+        rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback,
+                        visibility_check=not args.no_visibility_check)
         write_reports(rows, staging)
     print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")

@@ -141,7 +141,8 @@ class ViewCondition:
             self.report.raw_frames += 1
             return view.rgb
         if self.method == "telea":
-            rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size)
+            # The runtime's re-render, as RestorePipeline makes it (visibility check on).
+            rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size, visibility_check=True)
             return telea(rendered.image, ~rendered.valid)
         assert self._pipeline is not None
         result = self._pipeline.step(view.rgb, view.depth)

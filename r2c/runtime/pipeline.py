@@ -111,6 +111,9 @@ class RestorePipeline:
         restorer: a :class:`Restorer` or the path of an exported .onnx model.
         calibration: the camera geometry (see :class:`Calibration`); replace it with :meth:`set_calibration`.
         max_gap, depth_tolerance: crack closing of :func:`r2c.runtime.reproject`.
+        visibility_check: drop to holes the re-rendered pixels that a surface the moved camera never saw may
+            hide (:func:`r2c.runtime.visibility.unseen_occlusion`, ~2-3 ms at 224x224); without it the z-buffer
+            shows the background through such surfaces, confidently wrong. On by default.
         threads: ONNX Runtime intra-op threads when ``restorer`` is a path (None = ORT default).
         reference: uint8 (H', W', 3) frame of the training camera (e.g. from ``r2c reference``), given to models
             that take one (``"reference" in restorer.inputs``); None = no reference. Replace it with
@@ -134,6 +137,7 @@ class RestorePipeline:
         *,
         max_gap: int = 2,
         depth_tolerance: float = 0.03,
+        visibility_check: bool = True,
         threads: int | None = None,
         reference: np.ndarray | None = None,
         reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,
@@ -153,6 +157,7 @@ class RestorePipeline:
         self.calibration = calibration
         self.max_gap = max_gap
         self.depth_tolerance = depth_tolerance
+        self.visibility_check = bool(visibility_check)
         self.reference: np.ndarray | None = None
         self.set_reference(reference)
 
@@ -176,7 +181,7 @@ class RestorePipeline:
         cal = self.calibration
         return reproject(
             rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size,
-            max_gap=self.max_gap, depth_tolerance=self.depth_tolerance,
+            max_gap=self.max_gap, depth_tolerance=self.depth_tolerance, visibility_check=self.visibility_check,
         )
 
     def step(self, rgb: np.ndarray, depth: np.ndarray, *, return_intermediate: bool = False) -> StepResult:

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.runtime.visibility import unseen_occlusion
 
 # An empty z-buffer cell: high word = float32 +inf bits, low word = -1 (no source pixel). Every real point's key
 # (finite positive depth bits in the high word) is smaller.
@@ -403,6 +404,7 @@ def reproject(
     *,
     max_gap: int = 2,
     depth_tolerance: float = 0.03,
+    visibility_check: bool = False,
 ) -> Reprojection:
     """Re-render an RGB-D image from the source camera into the destination camera (paper eq. 1).
 
@@ -418,6 +420,10 @@ def reproject(
             then the plain one-pixel z-buffered splat).
         depth_tolerance: relative depth agreement that makes two pixels one surface (0.03 = 3 %), and the margin
             by which a surface must be nearer to cover a pixel during crack closing.
+        visibility_check: also drop to holes the pixels the destination camera may not really see: its line of
+            sight passes behind a surface the source camera observed, where an unseen occluder may be
+            (:func:`r2c.runtime.visibility.unseen_occlusion`; ~2 ms at 224x224). Off = the plain z-buffer, which
+            shows the background through surfaces the source camera never saw.
 
     Returns:
         :class:`Reprojection` with ``image`` uint8 (H', W', 3), ``valid`` bool (H', W'), ``depth`` float32
@@ -452,4 +458,10 @@ def reproject(
     # THRESH_TOZERO_INV keeps values <= the threshold and zeroes the rest: +inf (empty) -> 0.
     _, depth_out = cv2.threshold(z, float(np.finfo(np.float32).max), 0.0, cv2.THRESH_TOZERO_INV)
     image = _colour(rgb, ws, pad)
+    if visibility_check:
+        hidden = unseen_occlusion(depth, k_src, depth_out, valid, k_dst, pose, tolerance=depth_tolerance)
+        valid &= ~hidden
+        image[hidden] = 0
+        depth_out[hidden] = 0.0
+        filled = filled & ~hidden
     return Reprojection(image=image, valid=valid, depth=depth_out, filled=filled)
