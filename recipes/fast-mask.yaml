@@ -3,6 +3,10 @@
 # settings as recipes/fast-ref.yaml (their references are not used); the recipe behind the retrained image-only
 # model. CPU time: ~70 min of one core for 8000 steps.
 #   r2c train recipes/fast-mask.yaml --trainer.default_root_dir=checkpoints/fast-mask-libero
+# The shipped model continued this run from its exported weights for 10 000 more steps (~75 min beside a second
+# training; the checkpoint of the first run is not needed):
+#   r2c train recipes/fast-mask.yaml --model.init_weights=export/r2c-fast-mask-libero.onnx --model.lr=5e-4 \
+#       --trainer.max_steps=10000 --trainer.default_root_dir=checkpoints/fast-mask-libero-ft
 name: fast-mask
 log: auto                        # wandb (offline unless logged in) + CSV; CSV only without wandb
 seed_everything: 0

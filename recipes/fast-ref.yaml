@@ -10,6 +10,10 @@
 #       --init-states 0-2 --episodes 48 --frames 20 --size 224 224 --seed 12
 #   r2c build-pairs --root datasets/libero224-a --out datasets/pairs224-a --workers 2 --seed 0   (and -b)
 #   r2c train recipes/fast-ref.yaml --trainer.default_root_dir=checkpoints/fast-ref-libero
+# The shipped model continued this run from its exported weights for 10 000 more steps (~75 min beside a second
+# training; the checkpoint of the first run is not needed):
+#   r2c train recipes/fast-ref.yaml --model.init_weights=export/r2c-fast-ref-libero.onnx --model.lr=5e-4 \
+#       --trainer.max_steps=10000 --trainer.default_root_dir=checkpoints/fast-ref-libero-ft
 # CPU time: ~70 min of one core for 8000 steps (batch 8, 128x128 crops, SSIM term on) beside a second run.
 name: fast-ref
 log: auto                        # wandb (offline unless logged in) + CSV; CSV only without wandb
