@@ -112,7 +112,7 @@ class RestorePipeline:
         calibration: the camera geometry (see :class:`Calibration`); replace it with :meth:`set_calibration`.
         max_gap, depth_tolerance: crack closing of :func:`r2c.runtime.reproject`.
         visibility_check: drop to holes the re-rendered pixels that a surface the moved camera never saw may
-            hide (:func:`r2c.runtime.visibility.unseen_occlusion`, ~2-3 ms at 224x224); without it the z-buffer
+            hide (:func:`r2c.runtime.visibility.unseen_occlusion`, 2-4 ms at 224x224); without it the z-buffer
             shows the background through such surfaces, confidently wrong. On by default.
         threads: ONNX Runtime intra-op threads when ``restorer`` is a path (None = ORT default).
         reference: uint8 (H', W', 3) frame of the training camera (e.g. from ``r2c reference``), given to models
