@@ -96,6 +96,7 @@ class R2CModule(L.LightningModule):
         self.last_val_step: int | None = None
         self._channels_last = False  # decided in setup(), once the device is known
         self._val_images = 0
+        self._init_state: dict[str, torch.Tensor] | None = None  # init_weights read by check_ready()
 
     # ----- configuration -----
     @property
@@ -112,7 +113,8 @@ class R2CModule(L.LightningModule):
         if self.hparams.lambda_per > 0:
             resolve_vgg16_weights(self.hparams.vgg_weights_path)
         if self.hparams.get("init_weights"):
-            load_image_weights(build_nafnet(self.net.config), read_weights(self.hparams.init_weights))
+            self._init_state = read_weights(self.hparams.init_weights)  # kept for setup(): read the file once
+            load_image_weights(build_nafnet(self.net.config), self._init_state)
 
     def build_criterion(self) -> R2CLoss:
         hp = self.hparams
@@ -124,7 +126,9 @@ class R2CModule(L.LightningModule):
 
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.hparams.get("init_weights"):
-            load_image_weights(self.net, read_weights(self.hparams.init_weights))
+            state = self._init_state if self._init_state is not None else read_weights(self.hparams.init_weights)
+            load_image_weights(self.net, state)
+            self._init_state = None
         if stage == "fit" and self.criterion is None:
             self.criterion = self.build_criterion()
         flag = self.hparams.channels_last
