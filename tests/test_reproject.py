@@ -406,3 +406,63 @@ def test_visibility_check_drops_what_an_unseen_surface_hides() -> None:
     # few percent of the kept ones; and what is dropped is far more wrong than what is kept.
     assert flagged_behind / flagged > 0.4 and kept_behind / kept < 0.1
     assert np.concatenate(err_flagged).mean() > 2 * np.concatenate(err_kept).mean()
+
+
+# ----------------------------------------------------------------------------------------------- interpolation
+
+
+def texture_at(u: np.ndarray, v: np.ndarray, period: float = 9.3) -> np.ndarray:
+    """float (..., 3) sinusoidal texture at continuous pixel positions, varying over a few pixels so that half a
+    pixel of offset shows."""
+    r = 127.5 + 120 * np.sin(2 * np.pi * u / period)
+    g = 127.5 + 120 * np.sin(2 * np.pi * v / (period * 1.3))
+    b = 127.5 + 120 * np.sin(2 * np.pi * (u + v) / (period * 1.7))
+    return np.stack([r, g, b], -1)
+
+
+def smooth_texture(h: int, w: int) -> np.ndarray:
+    """uint8 (h, w, 3): :func:`texture_at` at the pixel centres."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    return texture_at(u, v).round().astype(np.uint8)
+
+
+@pytest.mark.parametrize("t", [(0.013, 0.007, 0.0), (0.021, -0.004, -0.05)])
+def test_bilinear_reads_the_surface_point_at_its_subpixel_position(t) -> None:
+    # A fronto-parallel textured plane: the true destination colour is the texture at the continuous source
+    # position of each destination pixel. The splat is up to half a pixel off (and crack closing copies a
+    # neighbour); bilinear reading must be much closer, with the same validity and depth.
+    h, w = 60, 80
+    k = intrinsics(90.0, h, w)
+    tex = smooth_texture(h, w)
+    depth = np.ones((h, w), np.float32)
+    t_dst_src = pose(t=t)
+    near = reproject(tex, depth, k, k, t_dst_src, (h, w))
+    bil = reproject(tex, depth, k, k, t_dst_src, (h, w), interpolation="bilinear")
+    np.testing.assert_array_equal(near.valid, bil.valid)
+    np.testing.assert_array_equal(near.depth, bil.depth)
+    _, su, sv = plane_truth(k, k, t_dst_src, 1.0, (h, w), (h, w))
+    inner = bil.valid & (su > 1) & (su < w - 2) & (sv > 1) & (sv < h - 2)
+    truth = texture_at(su, sv)
+    err_near = np.abs(near.image.astype(np.float32) - truth)[inner].mean()
+    err_bil = np.abs(bil.image.astype(np.float32) - truth)[inner].mean()
+    assert inner.sum() > 0.8 * h * w
+    assert err_bil < 0.35 * err_near, (err_bil, err_near)
+
+
+def test_bilinear_never_mixes_two_surfaces_and_keeps_identity_exact() -> None:
+    # A red box in front of a blue wall, seen from a camera moved sideways: every re-rendered colour is one
+    # of the two (a sample straddling the silhouette keeps the splat's colour); an unmoved camera gets its input.
+    h, w = 120, 150
+    k = intrinsics(100.0, h, w)
+    rgb, depth = box_scene(h, w)
+    out = reproject(rgb, depth, k, k, pose(t=(0.0731, 0.0217, 0.0)), (h, w), interpolation="bilinear")
+    colours = {tuple(c) for c in out.image[out.valid].reshape(-1, 3)}
+    assert colours <= {tuple(c) for c in rgb.reshape(-1, 3)}
+    tex = smooth_texture(h, w)
+    same = reproject(tex, depth, k, k, np.eye(4), (h, w), interpolation="bilinear")
+    np.testing.assert_array_equal(same.image, tex)
+
+
+def test_unknown_interpolation_is_one_clear_error() -> None:
+    with pytest.raises(R2CError, match="interpolation takes one of nearest, bilinear"):
+        reproject(**GOOD, interpolation="cubic")

@@ -40,6 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="re-render with the plain z-buffer (figures before 2026-12-18) instead of dropping the pixels an "
         "unseen surface may hide, as RestorePipeline does by default",
     )  # fmt: skip
+    parser.add_argument(
+        "--interpolation", choices=("bilinear", "nearest"), default="bilinear",
+        help="colour of the re-rendered pixels: bilinear at each surface point's sub-pixel position in the moved "
+        "view (RestorePipeline's default) or nearest, the splat's own (figures before the third 2026-12-18 session)",
+    )  # fmt: skip
     return parser
 
 
@@ -93,7 +98,7 @@ def main(argv: Sequence[str]) -> int:
     # leaves the previous results whole, never a mix of two runs.
     with replaced_folder(out) as staging:
         rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback,
-                        visibility_check=not args.no_visibility_check)
+                        visibility_check=not args.no_visibility_check, interpolation=args.interpolation)
         write_reports(rows, staging)
     print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")

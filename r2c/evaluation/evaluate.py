@@ -107,19 +107,22 @@ def evaluate(
     shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per_group: int = 1,
     min_reference_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
     visibility_check: bool = True,
+    interpolation: str = "bilinear",
 ) -> list[Row]:
     """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows.
 
     ``min_reference_agreement``: the reference gate of :func:`restore_outputs` (as ``RestorePipeline``'s).
     ``visibility_check``: the re-render drops pixels an unseen surface may hide, as ``RestorePipeline`` does by
-    default (:func:`r2c.runtime.visibility.unseen_occlusion`); every method starts from that re-render."""
+    default (:func:`r2c.runtime.visibility.unseen_occlusion`); every method starts from that re-render.
+    ``interpolation``: how its pixels get their colour (``RestorePipeline``'s default ``"bilinear"``, or
+    ``"nearest"``; :func:`r2c.runtime.reproject`)."""
     rows: list[Row] = []
     grids_done: dict[tuple[str, float], int] = defaultdict(int)
     for view in tqdm(shiftset, total=len(shiftset), desc="eval", unit="view"):
         g0 = view.nominal_rgb
         h, w = g0.shape[:2]
         render = reproject(view.shifted_rgb, view.depth, view.K_src, view.K_dst, view.T_dst_src, (h, w),
-                           visibility_check=visibility_check)
+                           visibility_check=visibility_check, interpolation=interpolation)
         missing = ~render.valid
         raw = view.shifted_rgb
         if raw.shape != g0.shape:

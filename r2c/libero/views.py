@@ -141,8 +141,9 @@ class ViewCondition:
             self.report.raw_frames += 1
             return view.rgb
         if self.method == "telea":
-            # The runtime's re-render, as RestorePipeline makes it (visibility check on).
-            rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size, visibility_check=True)
+            # The runtime's re-render, as RestorePipeline makes it (visibility check, bilinear colours).
+            rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size, visibility_check=True,
+                                 interpolation="bilinear")
             return telea(rendered.image, ~rendered.valid)
         assert self._pipeline is not None
         result = self._pipeline.step(view.rgb, view.depth)

@@ -21,7 +21,7 @@ import numpy as np
 from r2c.errors import R2CError
 from r2c.runtime.depth_clean import DepthCleanConfig, clean_depth
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
-from r2c.runtime.reproject import Reprojection, reproject
+from r2c.runtime.reproject import INTERPOLATIONS, Reprojection, reproject
 from r2c.runtime.restorer import Restorer
 
 
@@ -114,6 +114,9 @@ class RestorePipeline:
         visibility_check: drop to holes the re-rendered pixels that a surface the moved camera never saw may
             hide (:func:`r2c.runtime.visibility.unseen_occlusion`, 2-4 ms at 224x224); without it the z-buffer
             shows the background through such surfaces, confidently wrong. On by default.
+        interpolation: how re-rendered pixels get their colour (:func:`r2c.runtime.reproject`): ``"bilinear"``
+            (default) reads each surface point at its sub-pixel position in the moved camera's image (~1 ms at
+            224x224; +0.2-1.0 dB after restoration on our development views), ``"nearest"`` keeps the splat's.
         threads: ONNX Runtime intra-op threads when ``restorer`` is a path (None = ORT default).
         reference: uint8 (H', W', 3) frame of the training camera (e.g. from ``r2c reference``), given to models
             that take one (``"reference" in restorer.inputs``); None = no reference. Replace it with
@@ -138,6 +141,7 @@ class RestorePipeline:
         max_gap: int = 2,
         depth_tolerance: float = 0.03,
         visibility_check: bool = True,
+        interpolation: str = "bilinear",
         threads: int | None = None,
         reference: np.ndarray | None = None,
         reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,
@@ -158,6 +162,9 @@ class RestorePipeline:
         self.max_gap = max_gap
         self.depth_tolerance = depth_tolerance
         self.visibility_check = bool(visibility_check)
+        if interpolation not in INTERPOLATIONS:
+            raise R2CError(f"interpolation takes one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}.")
+        self.interpolation = interpolation
         self.reference: np.ndarray | None = None
         self.set_reference(reference)
 
@@ -182,6 +189,7 @@ class RestorePipeline:
         return reproject(
             rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size,
             max_gap=self.max_gap, depth_tolerance=self.depth_tolerance, visibility_check=self.visibility_check,
+            interpolation=self.interpolation,
         )
 
     def step(self, rgb: np.ndarray, depth: np.ndarray, *, return_intermediate: bool = False) -> StepResult:

@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.runtime.resample import resample_colours
 from r2c.runtime.visibility import unseen_occlusion
 
 # An empty z-buffer cell: high word = float32 +inf bits, low word = -1 (no source pixel). Every real point's key
@@ -50,6 +51,8 @@ _HIGH = 1 if np.little_endian else 0
 # A median valid depth beyond this (metres) is implausible for a robot's camera: most likely millimetres passed
 # as float metres, which would otherwise be re-rendered silently as a scene a kilometre away.
 IMPLAUSIBLE_DEPTH_M = 20.0
+# How a re-rendered pixel gets its colour (see reproject's ``interpolation``).
+INTERPOLATIONS = ("nearest", "bilinear")
 
 
 class DepthUnitWarning(UserWarning):
@@ -405,6 +408,7 @@ def reproject(
     max_gap: int = 2,
     depth_tolerance: float = 0.03,
     visibility_check: bool = False,
+    interpolation: str = "nearest",
 ) -> Reprojection:
     """Re-render an RGB-D image from the source camera into the destination camera (paper eq. 1).
 
@@ -424,6 +428,11 @@ def reproject(
             sight passes behind a surface the source camera observed, where an unseen occluder may be
             (:func:`r2c.runtime.visibility.unseen_occlusion`; 2-4 ms at 224x224). Off = the plain z-buffer, which
             shows the background through surfaces the source camera never saw.
+        interpolation: ``"nearest"``: each pixel shows its splatted (or crack-closing) source pixel's colour.
+            ``"bilinear"``: its surface point is projected back into the source and the colour read there at
+            sub-pixel precision where the four source pixels around it are that one surface
+            (:func:`r2c.runtime.resample.resample_colours`; texture edges stay in place; ~1 ms at 224x224).
+            Validity and depth are the same either way.
 
     Returns:
         :class:`Reprojection` with ``image`` uint8 (H', W', 3), ``valid`` bool (H', W'), ``depth`` float32
@@ -445,6 +454,8 @@ def reproject(
         raise R2CError(f"max_gap must be a non-negative integer, got {max_gap!r}.")
     if not 0 < depth_tolerance < 1:
         raise R2CError(f"depth_tolerance must be in (0, 1), got {depth_tolerance!r}.")
+    if interpolation not in INTERPOLATIONS:
+        raise R2CError(f"interpolation takes one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}.")
 
     pad = max_gap + 1
     proj = _projector(k_src, k_dst, pose, rgb.shape[:2], pad)
@@ -464,4 +475,6 @@ def reproject(
         image[hidden] = 0
         depth_out[hidden] = 0.0
         filled = filled & ~hidden
+    if interpolation == "bilinear":
+        resample_colours(image, valid, depth_out, rgb, depth, k_src, k_dst, pose, depth_tolerance)
     return Reprojection(image=image, valid=valid, depth=depth_out, filled=filled)
