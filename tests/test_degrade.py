@@ -170,6 +170,28 @@ def test_geometric_valid_pixels_carry_the_round_trip_by_default():
     assert (kept.image[kept.mask] == 0).all()
 
 
+def test_geometric_bilinear_round_trip_keeps_the_mask_and_is_recorded_only_when_on():
+    # Same draw, same holes; the colours of the surviving pixels are read at sub-pixel positions, so they stay
+    # closer to the target than the splat's copies. The store records the option only when it is not the
+    # default, so stores built before it keep their build.json.
+    from r2c.data.degrade_geometric import config_record
+
+    image, depth, k = _scene()
+    near = degrade_geometric(image, depth, k, pair_rng(0, 0, 5), (0.6, 0.6), shares=ALWAYS_FULL)
+    bil = degrade_geometric(
+        image, depth, k, pair_rng(0, 0, 5), (0.6, 0.6), GeometricConfig(interpolation="bilinear"),
+        shares=ALWAYS_FULL,
+    )  # fmt: skip
+    assert near is not None and bil is not None
+    np.testing.assert_array_equal(near.mask, bil.mask)
+    valid = ~bil.mask
+    assert (bil.image[valid] != near.image[valid]).any()
+    err = lambda im: np.abs(im.astype(int) - image.astype(int))[valid].mean()  # noqa: E731
+    assert err(bil.image) < err(near.image)
+    assert "interpolation" not in config_record(GeometricConfig())
+    assert config_record(GeometricConfig(interpolation="bilinear"))["interpolation"] == "bilinear"
+
+
 def test_geometric_holes_open_at_depth_edges():
     # Away from the image border, what the virtual camera could not see gathers next to depth discontinuities
     # (disocclusions): nearly twice as many holes lie in a band around them as the band's share of the image.

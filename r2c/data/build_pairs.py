@@ -102,6 +102,8 @@ class BuildConfig:
             raise R2CError(f"--on-error takes fail or skip, got {self.on_error}.")
         if self.num_shards < 1 or not 0 <= self.shard_index < self.num_shards:
             raise R2CError(f"--shard-index must lie in [0, --num-shards), got {self.shard_index} of {self.num_shards}.")
+        if not 0.0 <= self.geometric.view_shading <= 1.0:
+            raise R2CError(f"--view-shading must lie in [0, 1], got {self.geometric.view_shading:g}.")
         if self.degradation not in DEGRADATIONS:
             raise R2CError(f"--degradation takes one of {', '.join(DEGRADATIONS)}, got {self.degradation}.")
         try:

@@ -14,6 +14,7 @@ from r2c.data.degrade_geometric import GeometricConfig
 from r2c.data.photometric import PhotometricConfig
 from r2c.data.references import ReferenceConfig
 from r2c.errors import R2CError
+from r2c.runtime.reproject import INTERPOLATIONS
 
 # The bundled example dataset, found next to the package (an editable install from the repository).
 DEFAULT_ROOT = str(Path(__file__).resolve().parents[2] / "datasets" / "examples" / "libero-mini")
@@ -68,6 +69,17 @@ def _parser() -> argparse.ArgumentParser:
         "--keep-target-pixels", action="store_true",
         help="geometric pairs: copy the target into the surviving pixels instead of keeping the round trip's "
         "resampled values (the first release's pairs; for ablations)",
+    )  # fmt: skip
+    deg.add_argument(
+        "--interpolation", choices=INTERPOLATIONS, default=GeometricConfig.interpolation,
+        help="geometric pairs: colour of the round trip's pixels, read at sub-pixel positions (bilinear, as "
+        "RestorePipeline renders) or the splat's own (nearest; default %(default)s, the stores built so far)",
+    )  # fmt: skip
+    deg.add_argument(
+        "--view-shading", type=float, default=GeometricConfig.view_shading, metavar="P",
+        help="geometric pairs: share of damaged pairs whose valid pixels get the brightness change the virtual "
+        "camera's move implies for each surface (a light at the camera over ambient light, plus a smooth "
+        "residual; default %(default)s)",
     )  # fmt: skip
     deg.add_argument("--seed", type=int, default=0, help="seed of the split and of every pair's degradation")
     ref = parser.add_argument_group("references (reference-guided R2C)")
@@ -134,7 +146,11 @@ def main(argv: Sequence[str]) -> int:
         num_shards=args.num_shards,
         shard_index=args.shard_index,
         degradation=args.degradation,
-        geometric=GeometricConfig(keep_resampling=not args.keep_target_pixels),
+        geometric=GeometricConfig(
+            keep_resampling=not args.keep_target_pixels,
+            interpolation=args.interpolation,
+            view_shading=args.view_shading,
+        ),
         photometric=replace(PhotometricConfig(), probability=args.photometric),
         references=ReferenceConfig(not args.no_references, *(float(v) for v in args.reference_shares)),
         reference_groups=read_reference_groups(args.reference_groups) if args.reference_groups else None,

@@ -8,7 +8,8 @@ exactly what the runtime's re-render would show of a view that moved that far: r
 the virtual camera did not see), cracks (where it saw the scene from farther or more obliquely) and out-of-view
 regions, in the pixel grid of G0. Missing pixels are black. By default the surviving pixels keep what the round
 trip made of them (``keep_resampling``): nearest-pixel resampling twice, crack-closing copies of neighbours and
-the small misalignments of two reprojections, which is what the runtime's valid pixels carry too. With
+the small misalignments of two reprojections, which is what the runtime's valid pixels carry too (with
+``interpolation="bilinear"`` both passes read colours at sub-pixel positions, as ``RestorePipeline`` does). With
 ``keep_resampling=False`` they are copies of G0 (the first release's pairs, kept for the ablation). With
 ``depth_noise`` > 0 the frame's depth is first corrupted like a real RGB-D sensor's (:mod:`r2c.data.depth_noise`),
 so the pairs also show what noisy depth does to a re-render (the target stays the clean G0).
@@ -23,6 +24,7 @@ import numpy as np
 
 from r2c.data.degrade import AppendixConfig, Degradation, draw_severity
 from r2c.data.depth_noise import DepthNoiseConfig, add_depth_noise
+from r2c.data.view_shading import apply_view_shading
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,12 @@ class GeometricConfig:
     keep_resampling: bool = True  # valid pixels carry the round trip's values (False: copies of G0)
     # Real-sensor depth (r2c.data.depth_noise) at this severity before the round trip; 0 = simulator depth.
     depth_noise: float = 0.0
+    # Colour of the round trip's pixels (reproject's ``interpolation``): "bilinear" as RestorePipeline renders;
+    # "nearest" (the default, which keeps stores built before it byte-identical) as the first releases did.
+    interpolation: str = "nearest"
+    # Probability that a damaged pair's valid pixels get the brightness change the virtual camera's move implies
+    # (r2c.data.view_shading); 0 = off, the stores built before it.
+    view_shading: float = 0.0
 
 
 def valid_depth(depth: np.ndarray) -> np.ndarray:
@@ -125,18 +133,29 @@ def degrade_geometric(
         return Degradation(image.copy(), np.zeros((h, w), dtype=bool), params)
     centre = scene_centre(depth, k)
     cam_virtual, drawn = sample_virtual_camera(rng, centre, s, config)
+    clean_depth = depth
     if config.depth_noise > 0:
         # Its own generator, drawn after the camera: the same pair gets the same virtual camera with or without.
         noise_rng = np.random.default_rng(int(rng.integers(2**63)))
         depth, noise = add_depth_noise(depth, image, noise_rng, DepthNoiseConfig(severity=config.depth_noise))
         params["depth_noise"] = noise
     virtual_cam = np.linalg.inv(cam_virtual)
-    options = {"max_gap": config.max_gap, "depth_tolerance": config.depth_tolerance}
+    options = {
+        "max_gap": config.max_gap,
+        "depth_tolerance": config.depth_tolerance,
+        "interpolation": config.interpolation,
+    }
     there = reproject(image, depth, k, k, virtual_cam, (h, w), **options)
     back = reproject(there.image, there.depth, k, k, cam_virtual, (h, w), **options)
     mask = ~back.valid
     degraded = back.image.copy() if config.keep_resampling else image.copy()
     degraded[mask] = 0
+    if config.view_shading > 0:
+        # Its own generator, like the depth noise's: switching it on changes nothing else of the pair.
+        shade_rng = np.random.default_rng(int(rng.integers(2**63)))
+        if shade_rng.random() < config.view_shading:
+            degraded, shading = apply_view_shading(degraded, ~mask, clean_depth, k, cam_virtual[:3, 3], shade_rng)
+            params["view_shading"] = shading
     params.update(
         drawn,
         virtual_missing_fraction=round(1.0 - float(there.valid.mean()), 6),
@@ -146,9 +165,13 @@ def degrade_geometric(
 
 
 def config_record(config: GeometricConfig) -> dict[str, Any]:
-    """The configuration as a JSON-serialisable dict (``depth_noise`` only when on, so stores built before it
-    existed keep their identity)."""
+    """The configuration as a JSON-serialisable dict (``depth_noise`` and ``view_shading`` only when on,
+    ``interpolation`` only when not "nearest", so stores built before they existed keep their identity)."""
     record = asdict(config)
     if not config.depth_noise:
         record.pop("depth_noise")
+    if config.interpolation == "nearest":
+        record.pop("interpolation")
+    if not config.view_shading:
+        record.pop("view_shading")
     return record

@@ -97,8 +97,8 @@ def resample_colours(
         return 0
     clean = np.where(np.isfinite(depth_src) & (depth_src > 0), depth_src, np.float32(0)).astype(np.float32, copy=False)
     # The 2x2 block whose top-left pixel is (floor(sv), floor(su)): a nearest lookup half a pixel up-left.
-    block = cv2.remap(_one_surface_blocks(clean, tolerance), su - 0.5, sv - 0.5, cv2.INTER_NEAREST,
-                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    blocks = _one_surface_blocks(clean, tolerance)
+    block = cv2.remap(blocks, su - 0.5, sv - 0.5, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     sampled_depth = cv2.remap(clean, su, sv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     # The z-buffer's surface, not another one.
     use &= (block > 0) & (cv2.absdiff(sampled_depth, pz) <= np.float32(tolerance) * pz)
