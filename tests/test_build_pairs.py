@@ -223,6 +223,7 @@ def _one_clear_line(err: str) -> str:
         (["--val-fraction", "1.0"], "--val-fraction"),
         (["--workers", "0"], "--workers"),
         (["--num-shards", "2", "--shard-index", "2"], "--shard-index"),
+        (["--view-shading", "1.5"], "--view-shading"),
     ],
 )
 def test_bad_arguments_fail_with_one_sentence(small, tmp_path, capsys, extra, expected):

@@ -171,9 +171,10 @@ def test_geometric_valid_pixels_carry_the_round_trip_by_default():
 
 
 def test_geometric_bilinear_round_trip_keeps_the_mask_and_is_recorded_only_when_on():
-    # Same draw, same holes; the colours of the surviving pixels are read at sub-pixel positions, so they stay
-    # closer to the target than the splat's copies. The store records the option only when it is not the
-    # default, so stores built before it keep their build.json.
+    # Same draw, same holes. A nearest round trip gives most surviving pixels back exactly (each point lands
+    # where it came from); the bilinear one reads them at sub-pixel positions in both passes, so they carry the
+    # interpolation a runtime re-render has: near the target, rarely equal. The store records the option only
+    # when it is not the default, so stores built before it keep their build.json.
     from r2c.data.degrade_geometric import config_record
 
     image, depth, k = _scene()
@@ -187,7 +188,9 @@ def test_geometric_bilinear_round_trip_keeps_the_mask_and_is_recorded_only_when_
     valid = ~bil.mask
     assert (bil.image[valid] != near.image[valid]).any()
     err = lambda im: np.abs(im.astype(int) - image.astype(int))[valid].mean()  # noqa: E731
-    assert err(bil.image) < err(near.image)
+    exact = lambda im: (im == image).all(axis=2)[valid].mean()  # noqa: E731
+    assert exact(near.image) > 0.9 and exact(bil.image) < 0.7
+    assert err(near.image) < err(bil.image) < 8
     assert "interpolation" not in config_record(GeometricConfig())
     assert config_record(GeometricConfig(interpolation="bilinear"))["interpolation"] == "bilinear"
 
@@ -225,3 +228,51 @@ def test_geometric_counts_infinite_depth_as_invalid():
     holey[np.arange(len(depth)) % 3 != 0] = np.inf  # two rows in three: a median over all pixels would be inf
     result = degrade_geometric(image, holey, k, pair_rng(0, 0, 0), (0.5, 0.5), shares=ALWAYS_FULL)
     assert result is not None and np.isfinite(result.params["scene_centre_m"]).all()
+
+
+# View-dependent shading (r2c.data.view_shading) ---------------------------------------------------------------
+def test_view_shading_follows_the_light_at_the_camera():
+    from r2c.data.view_shading import ViewShadingConfig, apply_view_shading
+
+    h, w = 48, 64
+    k = intrinsics((h, w))
+    depth = np.full((h, w), 1.0, np.float32)  # a wall facing the camera
+    image = np.full((h, w, 3), 120, np.uint8)
+    valid = np.ones((h, w), bool)
+    valid[:4] = False
+    image[:4] = 0
+    no_residual = ViewShadingConfig(residual_std=(0.0, 0.0))
+    # A camera at G0's centre lights every surface as G0 did: nothing changes.
+    same, _ = apply_view_shading(image, valid, depth, k, np.zeros(3), np.random.default_rng(0), no_residual)
+    np.testing.assert_array_equal(same, image)
+    # Moved sideways, the light meets the wall more obliquely: darker, more so the farther it moves; holes stay.
+    means = []
+    for x in (0.3, 0.8):
+        out, params = apply_view_shading(image, valid, depth, k, np.array([x, 0.0, 0.0]), np.random.default_rng(0),
+                                         no_residual)  # fmt: skip
+        assert (out[~valid] == 0).all() and params["ambient"] >= 1.0
+        means.append(out[valid].mean())
+    assert means[1] < means[0] < 120
+    again, _ = apply_view_shading(image, valid, depth, k, np.array([0.3, 0.0, 0.0]), np.random.default_rng(0))
+    np.testing.assert_array_equal(
+        again, apply_view_shading(image, valid, depth, k, np.array([0.3, 0.0, 0.0]), np.random.default_rng(0))[0]
+    )
+
+
+def test_geometric_view_shading_changes_only_the_valid_colours_and_is_recorded():
+    from r2c.data.degrade_geometric import config_record
+
+    image, depth, k = _scene()
+    plain = degrade_geometric(image, depth, k, pair_rng(0, 0, 5), (0.8, 0.8), shares=ALWAYS_FULL)
+    shaded = degrade_geometric(
+        image, depth, k, pair_rng(0, 0, 5), (0.8, 0.8), GeometricConfig(view_shading=1.0), shares=ALWAYS_FULL
+    )
+    assert plain is not None and shaded is not None
+    np.testing.assert_array_equal(plain.mask, shaded.mask)  # same virtual camera, same holes
+    assert plain.params["shift_m"] == shaded.params["shift_m"]
+    assert "view_shading" not in plain.params and {"ambient", "exponent"} <= set(shaded.params["view_shading"])
+    assert (shaded.image[shaded.mask] == 0).all()
+    assert (shaded.image[~shaded.mask] != plain.image[~shaded.mask]).any()
+    json.dumps(shaded.params)
+    assert "view_shading" not in config_record(GeometricConfig())
+    assert config_record(GeometricConfig(view_shading=0.5))["view_shading"] == 0.5
