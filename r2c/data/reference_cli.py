@@ -129,7 +129,9 @@ def live_view(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, str] | 
 
         cal = Calibration.load(args.calibration)
         rgb, depth = _read_rgb(args.rgb, "--rgb"), read_depth(args.depth)
-        result = reproject(rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size)
+        # As RestorePipeline re-renders by default, so the chosen frame is judged on what the model will get.
+        result = reproject(rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size,
+                           visibility_check=True, interpolation="bilinear")
         return result.image, result.valid, f"{args.rgb} re-rendered with {args.calibration}"
     return None
 
