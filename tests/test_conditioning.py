@@ -13,6 +13,7 @@ from r2c.export.onnx_export import export_network
 from r2c.model import PRESETS, NAFNet, build_nafnet
 from r2c.model.nafnet import NAFNetConfig, load_image_weights, push_pull_fill
 from r2c.runtime import Calibration, RestorePipeline, Restorer
+from r2c.runtime.shading import correct_shading
 
 
 def _randomise(net: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
@@ -161,6 +162,26 @@ def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> No
     np.testing.assert_array_equal(c.image, b.image)
     with pytest.raises(R2CError, match="uint8 \\(40, 48, 3\\)"):
         with_ref.set_reference(reference[:, :10])
+
+
+def test_pipeline_gives_the_model_the_references_shading(ref_onnx: tuple[Path, NAFNet]) -> None:
+    path, _ = ref_onnx
+    _, rgb, depth, cal = _textured_wall(seed=3)
+    rgb = rgb // 2 + 60  # mid-grey, so the brighter reference does not clip
+    plain = RestorePipeline(path, cal, shading=None)
+    rendered = plain.rerender(rgb, depth)
+    # The training camera saw the wall 15 % brighter (another light direction); its holes hold something else.
+    brighter = np.clip(rendered.image.astype(np.float32) * 1.15, 0, 255).astype(np.uint8)
+    reference = np.where(rendered.valid[..., None], brighter, np.uint8(128))
+    plain.set_reference(reference)
+    shaded = RestorePipeline(path, cal, reference=reference)
+    a, b = shaded.step(rgb, depth), plain.step(rgb, depth)
+    assert a.reference_used and b.reference_used and not np.array_equal(a.image, b.image)
+    expected = correct_shading(rendered.image, rendered.valid, reference)
+    assert np.abs(expected.astype(int) - rendered.image)[rendered.valid].mean() > 10
+    np.testing.assert_array_equal(a.image, shaded.restorer.restore(expected, valid=rendered.valid, reference=reference))
+    with pytest.raises(R2CError, match="ShadingConfig"):
+        RestorePipeline(path, cal, shading={"grid": 8})
 
 
 def test_pipeline_falls_back_to_the_image_only_model_without_a_usable_reference(

@@ -45,6 +45,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="colour of the re-rendered pixels: bilinear at each surface point's sub-pixel position in the moved "
         "view (RestorePipeline's default) or nearest, the splat's own (figures before the third 2026-12-18 session)",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-shading-correction", action="store_true",
+        help="give a reference-guided model the re-render as it is, without the reference's shading on its valid "
+        "pixels (RestorePipeline's default; figures before the fifth 2026-12-18 session)",
+    )  # fmt: skip
     return parser
 
 
@@ -84,6 +89,7 @@ def main(argv: Sequence[str]) -> int:
     from r2c.evaluation.evaluate import evaluate, write_reports
     from r2c.evaluation.shiftset import ShiftSet
     from r2c.runtime.restorer import Restorer
+    from r2c.runtime.shading import DEFAULT_SHADING
 
     shiftset = ShiftSet(args.shiftset, family=args.family, displacements=args.displacements)
     if len(shiftset) == 0:
@@ -98,7 +104,8 @@ def main(argv: Sequence[str]) -> int:
     # leaves the previous results whole, never a mix of two runs.
     with replaced_folder(out) as staging:
         rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback,
-                        visibility_check=not args.no_visibility_check, interpolation=args.interpolation)
+                        visibility_check=not args.no_visibility_check, interpolation=args.interpolation,
+                        shading=None if args.no_shading_correction else DEFAULT_SHADING)
         write_reports(rows, staging)
     print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")

@@ -27,6 +27,7 @@ from r2c.evaluation.shiftset import ShiftItem, ShiftSet
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
+from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
 
 METHODS = ("raw", "rerender", "telea", "ref-fill", "r2c", "r2c-unrelated", "r2c-noref")
 # Everything a results folder holds (evaluate + write_reports); `r2c eval` replaces only folders made of these.
@@ -72,13 +73,16 @@ def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> n
 def restore_outputs(
     restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem,
     min_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
+    shading: ShadingConfig | None = None,
 ) -> dict[str, np.ndarray]:
     """The model's methods for one view: ``r2c`` for an image-only model; for a reference-guided one ``r2c`` (the
     scene's first reference; only when the scene has references), ``r2c-unrelated`` (another task's reference;
     only when the set has one) and ``r2c-noref`` (no reference). A model that takes the mask gets ``valid``.
     References pass the same agreement gate as in ``RestorePipeline`` (``usable_reference``): one that does not
     fit the view is not given to the model (``min_agreement`` 0 turns the gate off). With an image-only
-    ``fallback`` model, a view left without a usable reference is restored by it, as ``RestorePipeline`` does."""
+    ``fallback`` model, a view left without a usable reference is restored by it, as ``RestorePipeline`` does.
+    ``shading``: with a usable reference, the re-render's valid pixels first get its shading
+    (:func:`r2c.runtime.shading.correct_shading`, ``RestorePipeline``'s default); None = as re-rendered."""
     inputs = getattr(restorer, "inputs", ("image",))  # duck-typed restorers may predate the inputs
     extra = {"valid": valid} if "valid" in inputs else {}
     if "reference" not in inputs:
@@ -86,7 +90,8 @@ def restore_outputs(
     def run(reference: np.ndarray | None) -> np.ndarray:
         if reference is None and fallback is not None:
             return fallback.restore(image, valid=valid)
-        return restorer.restore(image, reference=reference, **extra)
+        shaded = image if reference is None or shading is None else correct_shading(image, valid, reference, shading)
+        return restorer.restore(shaded, reference=reference, **extra)
 
     out = {}
     if view.references:
@@ -108,6 +113,7 @@ def evaluate(
     min_reference_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
     visibility_check: bool = True,
     interpolation: str = "bilinear",
+    shading: ShadingConfig | None = DEFAULT_SHADING,
 ) -> list[Row]:
     """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows.
 
@@ -115,7 +121,8 @@ def evaluate(
     ``visibility_check``: the re-render drops pixels an unseen surface may hide, as ``RestorePipeline`` does by
     default (:func:`r2c.runtime.visibility.unseen_occlusion`); every method starts from that re-render.
     ``interpolation``: how its pixels get their colour (``RestorePipeline``'s default ``"bilinear"``, or
-    ``"nearest"``; :func:`r2c.runtime.reproject`)."""
+    ``"nearest"``; :func:`r2c.runtime.reproject`). ``shading``: the reference shading correction a
+    reference-guided model's input gets (:func:`restore_outputs`; None = off); the baselines never get it."""
     rows: list[Row] = []
     grids_done: dict[tuple[str, float], int] = defaultdict(int)
     for view in tqdm(shiftset, total=len(shiftset), desc="eval", unit="view"):
@@ -132,7 +139,7 @@ def evaluate(
             outputs["ref-fill"] = ref_fill(render.image, missing, view.references[0])
         if restorer is not None:
             outputs.update(
-                restore_outputs(restorer, render.image, render.valid, view, min_reference_agreement, fallback)
+                restore_outputs(restorer, render.image, render.valid, view, min_reference_agreement, fallback, shading)
             )
         for method, image in outputs.items():
             s = score(image, g0, missing)

@@ -23,6 +23,7 @@ from r2c.runtime.depth_clean import DepthCleanConfig, clean_depth
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import INTERPOLATIONS, Reprojection, reproject
 from r2c.runtime.restorer import Restorer
+from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
 
 
 @dataclass(frozen=True)
@@ -129,6 +130,9 @@ class RestorePipeline:
         fallback: an image-only model (a :class:`Restorer` or .onnx path) that restores the steps where a
             reference-guided ``restorer`` gets no usable reference: such a model is trained for the
             no-reference case only and does better there than the reference model run without one.
+        shading: before a reference-guided model restores a step with a usable reference, the re-render's valid
+            pixels get the reference's low-pass shading (:func:`r2c.runtime.shading.correct_shading`, ~1 ms): a
+            moved camera sees surfaces under another light; None = leave them as re-rendered.
 
     The re-render's valid mask is passed to every model that takes one.
     """
@@ -147,7 +151,11 @@ class RestorePipeline:
         reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,
         depth_cleaning: DepthCleanConfig | None = None,
         fallback: Restorer | str | os.PathLike[str] | None = None,
+        shading: ShadingConfig | None = DEFAULT_SHADING,
     ) -> None:
+        if shading is not None and not isinstance(shading, ShadingConfig):
+            raise R2CError(f"shading must be a ShadingConfig or None, got {type(shading).__name__}.")
+        self.shading = shading
         self.reference_min_agreement = float(reference_min_agreement)
         self.depth_cleaning = depth_cleaning
         self.restorer = restorer if isinstance(restorer, Restorer) else Restorer(restorer, threads=threads)
@@ -219,7 +227,10 @@ class RestorePipeline:
             assert self.fallback is not None
             restored = self.fallback.restore(rendered.image, valid=rendered.valid)
         else:
-            restored = self.restorer.restore(rendered.image, valid=rendered.valid, reference=reference)
+            image = rendered.image
+            if reference is not None and self.shading is not None:
+                image = correct_shading(image, rendered.valid, reference, self.shading)
+            restored = self.restorer.restore(image, valid=rendered.valid, reference=reference)
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - tc) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
         if self.depth_cleaning is not None:
