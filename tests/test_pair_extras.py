@@ -78,3 +78,24 @@ def test_several_stores_train_as_one(tmp_path: Path) -> None:
     c = _store(tmp_path / "c", (32, 32))
     with pytest.raises(R2CError, match="different frame sizes"):
         open_split([str(a), str(c)], "train")
+
+
+def test_training_inputs_get_the_references_shading_as_at_run_time() -> None:
+    smooth = np.repeat(np.repeat(_image(3)[:12, :16], 4, axis=0), 4, axis=1)  # 48x64, cell-sized patches
+    target = (smooth // 2 + 60).astype(np.uint8)
+    mask = np.zeros((48, 64), bool)
+    mask[:, :12] = True
+    darker = np.where(mask[..., None], 0, (target * 0.8).round()).astype(np.uint8)
+    pairs = [
+        {"input": darker, "target": target, "mask": mask, "reference": target},
+        {"input": darker, "target": target, "mask": mask},  # no reference: nothing to take the shading from
+    ]
+    plain, shaded = PairDataset(pairs), PairDataset(pairs, shading=True)
+
+    def error(item: dict) -> float:
+        valid = ~item["mask"][0]
+        return float((item["input"].int() - item["target"].int()).abs()[:, valid].float().mean())
+
+    assert error(shaded[0]) < 0.5 * error(plain[0])
+    assert int(shaded[0]["input"][:, mask].max()) == 0  # holes stay black
+    assert error(shaded[1]) == error(plain[1])

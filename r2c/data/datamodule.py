@@ -5,7 +5,8 @@ float in [0, 1] on its device. A batch is a dict:
 ``input`` uint8 (B, 3, h, w), ``target`` uint8 (B, 3, h, w), ``mask`` bool (B, 1, h, w) True where the input pixel is
 missing, ``reference`` uint8 (B, 3, h, w) the pair's reference frame (all zeros where the pair has none), ``index``
 int64 (B,) the pair's index in its split (which pairs a process saw, e.g. under DDP). Crops and flips are the same
-for all images of a pair (the reference is a frame of the same camera).
+for all images of a pair (the reference is a frame of the same camera). With ``shading`` the input's valid pixels
+first get the reference's shading, as ``RestorePipeline`` gives a reference-guided model at run time.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from torch.utils.data import DataLoader, Dataset
 from r2c.data.empty_split import empty_split_reason
 from r2c.data.pair_store import PairStore
 from r2c.errors import R2CError
+from r2c.runtime.shading import correct_shading
 
 
 def _chw(image: np.ndarray) -> torch.Tensor:
@@ -68,13 +70,16 @@ class PairDataset(Dataset):
 
     crop: side of the random square crop in pixels, or None for whole frames (clamped to the frame size).
     Randomness comes from torch's generator, which Lightning seeds per worker (``seed_everything(workers=True)``),
-    so a seeded run crops identically every time.
+    so a seeded run crops identically every time. shading: apply :func:`r2c.runtime.shading.correct_shading` to
+    the input of pairs that have a reference (the whole frame, before the crop), as the runtime does.
     """
 
     def __init__(
-        self, store: PairStore | StoreUnion, crop: int | None = None, hflip: bool = False, vflip: bool = False
+        self, store: PairStore | StoreUnion, crop: int | None = None, hflip: bool = False, vflip: bool = False,
+        shading: bool = False,
     ) -> None:
         self.store = store
+        self.shading = shading
         self.crop = crop
         self.hflip = hflip
         self.vflip = vflip
@@ -84,10 +89,12 @@ class PairDataset(Dataset):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         pair = self.store[index]
-        reference = pair.get("reference")
+        reference, image = pair.get("reference"), pair["input"]
         if reference is None:
-            reference = np.zeros_like(pair["input"])
-        images = [_chw(pair["input"]), _chw(pair["target"]), _chw(pair["mask"]), _chw(reference)]
+            reference = np.zeros_like(image)
+        elif self.shading:
+            image = correct_shading(image, ~pair["mask"].astype(bool), reference)
+        images = [_chw(image), _chw(pair["target"]), _chw(pair["mask"]), _chw(reference)]
         if self.crop is not None:
             h, w = images[0].shape[-2:]
             ch, cw = min(self.crop, h), min(self.crop, w)
@@ -119,6 +126,9 @@ class R2CDataModule(L.LightningDataModule):
         max_val_pairs: validate on at most this many val pairs, evenly spread over the split (None = all).
         references: read the pairs' reference images; False for models without a reference input, which then
             skip one PNG decode per pair (batches carry zeros).
+        shading: give each input with a reference the reference's shading first
+            (:func:`r2c.runtime.shading.correct_shading`), as ``RestorePipeline`` does for reference-guided models;
+            off by default so recipes before it train as they did.
     """
 
     def __init__(
@@ -132,6 +142,7 @@ class R2CDataModule(L.LightningDataModule):
         vflip: bool = False,
         max_val_pairs: int | None = None,
         references: bool = True,
+        shading: bool = False,
     ) -> None:
         super().__init__()
         if crop_size < 8 or batch_size < 1 or val_batch_size < 1 or num_workers < 0 or (max_val_pairs or 1) < 1:
@@ -146,6 +157,7 @@ class R2CDataModule(L.LightningDataModule):
         self.vflip = vflip
         self.max_val_pairs = max_val_pairs
         self.references = references
+        self.shading = shading
         self.train_set: PairDataset | None = None
         self.val_set: torch.utils.data.Dataset | None = None
 
@@ -167,8 +179,9 @@ class R2CDataModule(L.LightningDataModule):
         h, w = train[0]["input"].shape[:2]
         if self.crop_size > min(h, w):
             rank_zero_warn(f"data.crop_size={self.crop_size} exceeds the {h}x{w} frames; training on whole frames.")
-        self.train_set = PairDataset(train, crop=self.crop_size, hflip=self.hflip, vflip=self.vflip)
-        val_set = PairDataset(val)
+        self.train_set = PairDataset(train, crop=self.crop_size, hflip=self.hflip, vflip=self.vflip,
+                                     shading=self.shading)
+        val_set = PairDataset(val, shading=self.shading)
         if self.max_val_pairs is not None and len(val) > self.max_val_pairs:
             keep = np.linspace(0, len(val) - 1, self.max_val_pairs).round().astype(int).tolist()
             self.val_set = torch.utils.data.Subset(val_set, keep)
