@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Dataset
 from r2c.data.empty_split import empty_split_reason
 from r2c.data.pair_store import PairStore
 from r2c.errors import R2CError
+from r2c.runtime.reference import usable_reference
 from r2c.runtime.shading import correct_shading
 
 
@@ -71,7 +72,8 @@ class PairDataset(Dataset):
     crop: side of the random square crop in pixels, or None for whole frames (clamped to the frame size).
     Randomness comes from torch's generator, which Lightning seeds per worker (``seed_everything(workers=True)``),
     so a seeded run crops identically every time. shading: apply :func:`r2c.runtime.shading.correct_shading` to
-    the input of pairs that have a reference (the whole frame, before the crop), as the runtime does.
+    the input of pairs whose reference passes the runtime's agreement gate (the whole frame, before the crop), as
+    ``RestorePipeline`` does.
     """
 
     def __init__(
@@ -93,7 +95,10 @@ class PairDataset(Dataset):
         if reference is None:
             reference = np.zeros_like(image)
         elif self.shading:
-            image = correct_shading(image, ~pair["mask"].astype(bool), reference)
+            valid = ~pair["mask"].astype(bool)
+            # Only behind the runtime's agreement gate: a reference of another scene would shade the view wrongly.
+            if usable_reference(image, valid, reference)[0] is not None:
+                image = correct_shading(image, valid, reference)
         images = [_chw(image), _chw(pair["target"]), _chw(pair["mask"]), _chw(reference)]
         if self.crop is not None:
             h, w = images[0].shape[-2:]
@@ -126,7 +131,7 @@ class R2CDataModule(L.LightningDataModule):
         max_val_pairs: validate on at most this many val pairs, evenly spread over the split (None = all).
         references: read the pairs' reference images; False for models without a reference input, which then
             skip one PNG decode per pair (batches carry zeros).
-        shading: give each input with a reference the reference's shading first
+        shading: give each input whose reference passes the agreement gate the reference's shading first
             (:func:`r2c.runtime.shading.correct_shading`), as ``RestorePipeline`` does for reference-guided models;
             off by default so recipes before it train as they did.
     """
