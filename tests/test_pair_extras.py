@@ -89,6 +89,8 @@ def test_training_inputs_get_the_references_shading_as_at_run_time() -> None:
     pairs = [
         {"input": darker, "target": target, "mask": mask, "reference": target},
         {"input": darker, "target": target, "mask": mask},  # no reference: nothing to take the shading from
+        # another scene: it fails the runtime's agreement gate, so it shades nothing
+        {"input": darker, "target": target, "mask": mask, "reference": np.full_like(target, 250)},
     ]
     plain, shaded = PairDataset(pairs), PairDataset(pairs, shading=True)
 
@@ -99,3 +101,4 @@ def test_training_inputs_get_the_references_shading_as_at_run_time() -> None:
     assert error(shaded[0]) < 0.5 * error(plain[0])
     assert int(shaded[0]["input"][:, mask].max()) == 0  # holes stay black
     assert error(shaded[1]) == error(plain[1])
+    assert error(shaded[2]) == error(plain[2])
