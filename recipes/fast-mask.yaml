@@ -1,12 +1,20 @@
 # Image-only recipe with the valid mask: r2c-fast-mask (r2c-fast's layout taking the re-render and its valid
-# mask; the holes are filled in-graph by push-pull before the network, which learns corrections). Same pairs and
-# settings as recipes/fast-ref.yaml (their references are not used); the recipe behind the retrained image-only
-# model. CPU time: ~70 min of one core for 8000 steps.
-#   r2c train recipes/fast-mask.yaml --trainer.default_root_dir=checkpoints/fast-mask-libero
-# The shipped model continued this run from its exported weights for 10 000 more steps (~75 min beside a second
-# training; the checkpoint of the first run is not needed):
-#   r2c train recipes/fast-mask.yaml --model.init_weights=export/r2c-fast-mask-libero.onnx --model.lr=5e-4 \
-#       --trainer.max_steps=10000 --trainer.default_root_dir=checkpoints/fast-mask-libero-ft
+# mask; the holes are filled in-graph by push-pull before the network, which learns corrections). The same
+# recordings as recipes/fast-ref.yaml (their references are not used); the recipe behind the shipped image-only
+# model, which was trained in three runs (each starting from the previous release's exported weights):
+#   1. 8000 steps from scratch on datasets/pairs224-a and -b (r2c build-pairs --root datasets/libero224-a
+#      --out datasets/pairs224-a --workers 2 --seed 0, and -b; ~70 min of one core):
+#        r2c train recipes/fast-mask.yaml --data.root=[datasets/pairs224-a,datasets/pairs224-b] \
+#            --trainer.default_root_dir=checkpoints/fast-mask-libero
+#   2. 10 000 more steps on the same stores (~75 min beside a second training):
+#        ... --model.init_weights=export/r2c-fast-mask-libero.onnx --model.lr=5e-4 --trainer.max_steps=10000
+#   3. 5000 more steps on the eight stores of data.root below (sub-pixel colour and view shading; ~37 min beside a
+#      second training):
+#        for s in 0 1 2 3; do for p in a b; do r2c build-pairs --root datasets/libero224-$p \
+#            --out datasets/pairs224-$p-shade-s$s --workers 2 --seed $s --interpolation bilinear --view-shading 0.6
+#        done; done
+#        r2c train recipes/fast-mask.yaml --model.init_weights=export/r2c-fast-mask-libero.onnx --model.lr=5e-4 \
+#            --trainer.max_steps=5000 --trainer.default_root_dir=checkpoints/fast-mask-shade
 name: fast-mask
 log: auto                        # wandb (offline unless logged in) + CSV; CSV only without wandb
 seed_everything: 0
@@ -35,7 +43,9 @@ model:
   lr_min: 1.0e-7
   grid_images: 6
 data:
-  root: [datasets/pairs224-a, datasets/pairs224-b]
+  root: [datasets/pairs224-a-shade-s0, datasets/pairs224-a-shade-s1, datasets/pairs224-a-shade-s2,
+         datasets/pairs224-a-shade-s3, datasets/pairs224-b-shade-s0, datasets/pairs224-b-shade-s1,
+         datasets/pairs224-b-shade-s2, datasets/pairs224-b-shade-s3]
   crop_size: 128                 # of 224x224 frames
   batch_size: 8
   val_batch_size: 8
