@@ -8,13 +8,20 @@
 #       --init-states 0-2 --episodes 48 --frames 20 --size 224 224 --seed 11
 #   r2c libero record --out datasets/libero224-b --suites libero_goal libero_10 --tasks 0-7 \
 #       --init-states 0-2 --episodes 48 --frames 20 --size 224 224 --seed 12
-#   r2c build-pairs --root datasets/libero224-a --out datasets/pairs224-a --workers 2 --seed 0   (and -b)
-#   r2c train recipes/fast-ref.yaml --trainer.default_root_dir=checkpoints/fast-ref-libero
-# The shipped model continued this run from its exported weights for 10 000 more steps (~75 min beside a second
-# training; the checkpoint of the first run is not needed):
-#   r2c train recipes/fast-ref.yaml --model.init_weights=export/r2c-fast-ref-libero.onnx --model.lr=5e-4 \
-#       --trainer.max_steps=10000 --trainer.default_root_dir=checkpoints/fast-ref-libero-ft
-# CPU time: ~70 min of one core for 8000 steps (batch 8, 128x128 crops, SSIM term on) beside a second run.
+# The shipped model was trained in three runs, each starting from the previous release's exported weights:
+#   1. 8000 steps from scratch on `r2c build-pairs --root datasets/libero224-a --out datasets/pairs224-a --workers 2
+#      --seed 0` (and -b), without data.shading (~70 min of one core beside a second run):
+#        r2c train recipes/fast-ref.yaml --data.root=[datasets/pairs224-a,datasets/pairs224-b] \
+#            --data.shading=false --trainer.default_root_dir=checkpoints/fast-ref-libero
+#   2. 10 000 more steps on the same stores (~75 min beside a second training):
+#        ... --model.init_weights=export/r2c-fast-ref-libero.onnx --model.lr=5e-4 --trainer.max_steps=10000
+#   3. 6000 more steps with this file's data (eight stores with sub-pixel colour and view shading, and the
+#      reference's shading on the inputs as RestorePipeline gives it; ~65 min, 35 of them beside a second run):
+#        for s in 0 1 2 3; do for p in a b; do r2c build-pairs --root datasets/libero224-$p \
+#            --out datasets/pairs224-$p-shade-s$s --workers 2 --seed $s --interpolation bilinear --view-shading 0.6
+#        done; done
+#        r2c train recipes/fast-ref.yaml --model.init_weights=export/r2c-fast-ref-libero.onnx --model.lr=5e-4 \
+#            --trainer.max_steps=6000 --trainer.default_root_dir=checkpoints/fast-ref-shade
 name: fast-ref
 log: auto                        # wandb (offline unless logged in) + CSV; CSV only without wandb
 seed_everything: 0
@@ -43,7 +50,9 @@ model:
   lr_min: 1.0e-7
   grid_images: 6
 data:
-  root: [datasets/pairs224-a, datasets/pairs224-b]
+  root: [datasets/pairs224-a-shade-s0, datasets/pairs224-a-shade-s1, datasets/pairs224-a-shade-s2,
+         datasets/pairs224-a-shade-s3, datasets/pairs224-b-shade-s0, datasets/pairs224-b-shade-s1,
+         datasets/pairs224-b-shade-s2, datasets/pairs224-b-shade-s3]
   crop_size: 128                 # of 224x224 frames: room to compare the reference with the valid pixels
   batch_size: 8
   val_batch_size: 8
@@ -51,3 +60,4 @@ data:
   hflip: true
   vflip: false
   max_val_pairs: 64
+  shading: true                  # inputs get the reference's shading (behind the agreement gate), as at run time
