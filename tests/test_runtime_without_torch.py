@@ -92,9 +92,9 @@ def test_runtime_runs_without_torch(tmp_path: Path) -> None:
     assert set(report["latency"]) == {"reproject", "restore", "total"}
     assert report["latency"]["total"] >= report["latency"]["reproject"]
 
-    # The torch-free step equals reproject here followed by the PyTorch network.
+    # The torch-free step equals reproject here (with RestorePipeline's defaults) followed by the PyTorch network.
     got = np.load(outputs)
-    rendered = reproject(rgb, depth, k, k, t, (48, 64))
+    rendered = reproject(rgb, depth, k, k, t, (48, 64), visibility_check=True, interpolation="bilinear")
     np.testing.assert_array_equal(got["rerender"], rendered.image)
     np.testing.assert_array_equal(got["valid"], rendered.valid)
     with torch.no_grad():
