@@ -140,9 +140,10 @@ def test_depth_layouts_and_unbatched_frames_agree(batch, K):
     assert torch.equal(step.observation({IMAGE: image[1], DEPTH: depth[1, 0]})[IMAGE], want[1])
     mm = make_step(K, shift_x=0.1, depth_unit="mm")
     # Millimetres to metres rounds depth in float32, which can tip a few depth-edge pixels of the re-render (and
-    # the sub-pixel colour reads) the other way; a wrong unit would move the whole view.
+    # the sub-pixel colour reads) the other way; a wrong unit would move the whole view. Measured: 0.15 % of the
+    # pixels differ, by 0.01 grey levels on average.
     diff = (mm.observation({IMAGE: image, DEPTH: depth * 1000.0})[IMAGE] - want).abs()
-    assert float((diff > 1.5 / 255).float().mean()) < 0.01 and float(diff.mean()) < 0.25 / 255  # 0.15 %, 0.01
+    assert float((diff > 1.5 / 255).float().mean()) < 0.01 and float(diff.mean()) < 0.25 / 255
     half = step.observation({IMAGE: image.half(), DEPTH: depth})[IMAGE]
     assert half.dtype == torch.float16 and (half.float() - want).abs().max() < 2e-3
 

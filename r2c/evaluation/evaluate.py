@@ -73,7 +73,7 @@ def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> n
 def restore_outputs(
     restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem,
     min_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
-    shading: ShadingConfig | None = None,
+    shading: ShadingConfig | None = DEFAULT_SHADING,
 ) -> dict[str, np.ndarray]:
     """The model's methods for one view: ``r2c`` for an image-only model; for a reference-guided one ``r2c`` (the
     scene's first reference; only when the scene has references), ``r2c-unrelated`` (another task's reference;

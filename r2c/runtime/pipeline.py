@@ -131,7 +131,7 @@ class RestorePipeline:
             reference-guided ``restorer`` gets no usable reference: such a model is trained for the
             no-reference case only and does better there than the reference model run without one.
         shading: before a reference-guided model restores a step with a usable reference, the re-render's valid
-            pixels get the reference's low-pass shading (:func:`r2c.runtime.shading.correct_shading`, ~1 ms): a
+            pixels get the reference's low-pass shading (:func:`r2c.runtime.shading.correct_shading`, ~3 ms): a
             moved camera sees surfaces under another light; None = leave them as re-rendered.
 
     The re-render's valid mask is passed to every model that takes one.

@@ -35,6 +35,7 @@ class ShadingConfig:
 
 DEFAULT_SHADING = ShadingConfig()  # frozen, so one shared instance serves as every default
 
+
 def _luminance(image: np.ndarray) -> np.ndarray:
     # The channel mean, +1 so the log stays finite on black pixels (summing planes: 10x faster than mean(axis=2)).
     planes = image.astype(np.float32)
@@ -58,12 +59,9 @@ def shading_gain(
     agree = valid & (np.abs(lum - lum_ref) < config.tolerance)
     log_ratio = np.where(agree, np.log(lum_ref) - np.log(lum), np.nan)
 
-    def cells(plane: np.ndarray) -> np.ndarray:
-        plane = cv2.resize(plane, (gw * c, gh * c), interpolation=cv2.INTER_NEAREST) if (h, w) != (gh * c, gw * c) \
-            else plane
-        return plane.reshape(gh, c, gw, c).transpose(0, 2, 1, 3).reshape(gh, gw, c * c)
-
-    samples = cells(log_ratio.astype(np.float32))
+    # Whole cells only: a remainder strip at the right or bottom takes its gain from the field's upsampling.
+    samples = log_ratio[: gh * c, : gw * c].astype(np.float32)
+    samples = samples.reshape(gh, c, gw, c).transpose(0, 2, 1, 3).reshape(gh, gw, c * c)
     counted = np.isfinite(samples).mean(axis=2) >= config.min_share
     if not counted.any():
         return np.ones((h, w), np.float32)
