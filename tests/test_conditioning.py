@@ -13,6 +13,7 @@ from r2c.export.onnx_export import export_network
 from r2c.model import PRESETS, NAFNet, build_nafnet
 from r2c.model.nafnet import NAFNetConfig, load_image_weights, push_pull_fill
 from r2c.runtime import Calibration, RestorePipeline, Restorer
+from r2c.runtime.keep_valid import KEEP_VALID_BELOW
 from r2c.runtime.shading import correct_shading
 
 
@@ -194,7 +195,14 @@ def test_pipeline_falls_back_to_the_image_only_model_without_a_usable_reference(
     pipe = RestorePipeline(path, cal, fallback=fallback, reference=np.full((h, w, 3), 90, np.uint8))
     got = pipe.step(rgb, depth, return_intermediate=True)
     assert got.fallback_used and not got.reference_used
-    np.testing.assert_array_equal(got.image, fallback.restore(got.rerender, valid=got.valid))
+    # A 5 cm move leaves few holes: the image-only fallback's holes, the re-render's own valid pixels.
+    assert 0 < (~got.valid).mean() < KEEP_VALID_BELOW
+    model = fallback.restore(got.rerender, valid=got.valid)
+    np.testing.assert_array_equal(got.image, np.where(got.valid[..., None], got.rerender, model))
+    raw = RestorePipeline(path, cal, fallback=fallback, reference=pipe.reference, keep_valid_below=0.0)
+    np.testing.assert_array_equal(raw.step(rgb, depth).image, model)
+    with pytest.raises(R2CError, match="keep_valid_below"):
+        RestorePipeline(path, cal, keep_valid_below=1.5)
     rendered = pipe.rerender(rgb, depth)
     pipe.set_reference(np.where(rendered.valid[..., None], rendered.image, np.uint8(128)))
     fitted = pipe.step(rgb, depth)

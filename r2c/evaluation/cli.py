@@ -50,6 +50,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="give a reference-guided model the re-render as it is, without the reference's shading on its valid "
         "pixels (RestorePipeline's default; figures before the fifth 2026-12-18 session)",
     )  # fmt: skip
+    parser.add_argument(
+        "--keep-valid-below", type=float, default=None, metavar="SHARE",
+        help="an image-only restoration of a view with fewer missing pixels than this share keeps the re-render's "
+        "valid pixels (default: RestorePipeline's, r2c.runtime.keep_valid.KEEP_VALID_BELOW = 0.1; 0 = the model's "
+        "output as it is, figures before the sixth 2026-12-18 session)",
+    )  # fmt: skip
     return parser
 
 
@@ -84,13 +90,17 @@ def _check_out(out: Path) -> None:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    if args.keep_valid_below is not None and not 0.0 <= args.keep_valid_below <= 1.0:
+        raise R2CError(f"--keep-valid-below is a share of pixels in [0, 1], got {args.keep_valid_below}.")
     out = args.out or Path("outputs") / "eval" / args.shiftset.name
     _check_out(out)
     from r2c.evaluation.evaluate import evaluate, write_reports
     from r2c.evaluation.shiftset import ShiftSet
+    from r2c.runtime.keep_valid import KEEP_VALID_BELOW
     from r2c.runtime.restorer import Restorer
     from r2c.runtime.shading import DEFAULT_SHADING
 
+    keep_below = KEEP_VALID_BELOW if args.keep_valid_below is None else args.keep_valid_below
     shiftset = ShiftSet(args.shiftset, family=args.family, displacements=args.displacements)
     if len(shiftset) == 0:
         raise _no_views(shiftset, args.shiftset, args.family, args.displacements)
@@ -105,7 +115,8 @@ def main(argv: Sequence[str]) -> int:
     with replaced_folder(out) as staging:
         rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback,
                         visibility_check=not args.no_visibility_check, interpolation=args.interpolation,
-                        shading=None if args.no_shading_correction else DEFAULT_SHADING)
+                        shading=None if args.no_shading_correction else DEFAULT_SHADING,
+                        keep_valid_below=keep_below)
         write_reports(rows, staging)
     print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")

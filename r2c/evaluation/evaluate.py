@@ -24,6 +24,7 @@ from r2c.atomic import atomic_write_bytes, atomic_write_text
 from r2c.data.pair_store import encode_png
 from r2c.evaluation.metrics import score
 from r2c.evaluation.shiftset import ShiftItem, ShiftSet
+from r2c.runtime.keep_valid import KEEP_VALID_BELOW, keep_valid_pixels
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
@@ -73,7 +74,7 @@ def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> n
 def restore_outputs(
     restorer: Restorer, image: np.ndarray, valid: np.ndarray, view: ShiftItem,
     min_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
-    shading: ShadingConfig | None = DEFAULT_SHADING,
+    shading: ShadingConfig | None = DEFAULT_SHADING, keep_valid_below: float = KEEP_VALID_BELOW,
 ) -> dict[str, np.ndarray]:
     """The model's methods for one view: ``r2c`` for an image-only model; for a reference-guided one ``r2c`` (the
     scene's first reference; only when the scene has references), ``r2c-unrelated`` (another task's reference;
@@ -82,14 +83,17 @@ def restore_outputs(
     fit the view is not given to the model (``min_agreement`` 0 turns the gate off). With an image-only
     ``fallback`` model, a view left without a usable reference is restored by it, as ``RestorePipeline`` does.
     ``shading``: with a usable reference, the re-render's valid pixels first get its shading
-    (:func:`r2c.runtime.shading.correct_shading`, ``RestorePipeline``'s default); None = as re-rendered."""
+    (:func:`r2c.runtime.shading.correct_shading`, ``RestorePipeline``'s default); None = as re-rendered.
+    ``keep_valid_below``: an image-only restoration (the model's or the fallback's) of a view with fewer missing
+    pixels than this share keeps the re-render's valid pixels (:func:`r2c.runtime.keep_valid.keep_valid_pixels`,
+    ``RestorePipeline``'s default); 0 = the model's output as it is."""
     inputs = getattr(restorer, "inputs", ("image",))  # duck-typed restorers may predate the inputs
     extra = {"valid": valid} if "valid" in inputs else {}
     if "reference" not in inputs:
-        return {"r2c": restorer.restore(image, **extra)}
+        return {"r2c": keep_valid_pixels(image, valid, restorer.restore(image, **extra), keep_valid_below)}
     def run(reference: np.ndarray | None) -> np.ndarray:
         if reference is None and fallback is not None:
-            return fallback.restore(image, valid=valid)
+            return keep_valid_pixels(image, valid, fallback.restore(image, valid=valid), keep_valid_below)
         shaded = image if reference is None or shading is None else correct_shading(image, valid, reference, shading)
         return restorer.restore(shaded, reference=reference, **extra)
 
@@ -114,6 +118,7 @@ def evaluate(
     visibility_check: bool = True,
     interpolation: str = "bilinear",
     shading: ShadingConfig | None = DEFAULT_SHADING,
+    keep_valid_below: float = KEEP_VALID_BELOW,
 ) -> list[Row]:
     """Evaluate every view of ``shiftset``; writes grids under ``out/grids`` and returns the rows.
 
@@ -122,7 +127,9 @@ def evaluate(
     default (:func:`r2c.runtime.visibility.unseen_occlusion`); every method starts from that re-render.
     ``interpolation``: how its pixels get their colour (``RestorePipeline``'s default ``"bilinear"``, or
     ``"nearest"``; :func:`r2c.runtime.reproject`). ``shading``: the reference shading correction a
-    reference-guided model's input gets (:func:`restore_outputs`; None = off); the baselines never get it."""
+    reference-guided model's input gets (:func:`restore_outputs`; None = off); the baselines never get it.
+    ``keep_valid_below``: image-only restorations of lightly damaged views keep the re-render's valid pixels
+    (:func:`restore_outputs`; 0 = off)."""
     rows: list[Row] = []
     grids_done: dict[tuple[str, float], int] = defaultdict(int)
     for view in tqdm(shiftset, total=len(shiftset), desc="eval", unit="view"):
@@ -139,7 +146,10 @@ def evaluate(
             outputs["ref-fill"] = ref_fill(render.image, missing, view.references[0])
         if restorer is not None:
             outputs.update(
-                restore_outputs(restorer, render.image, render.valid, view, min_reference_agreement, fallback, shading)
+                restore_outputs(
+                    restorer, render.image, render.valid, view, min_reference_agreement, fallback, shading,
+                    keep_valid_below,
+                )
             )
         for method, image in outputs.items():
             s = score(image, g0, missing)

@@ -20,6 +20,7 @@ import numpy as np
 
 from r2c.errors import R2CError
 from r2c.runtime.depth_clean import DepthCleanConfig, clean_depth
+from r2c.runtime.keep_valid import KEEP_VALID_BELOW, keep_valid_pixels
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import INTERPOLATIONS, Reprojection, reproject
 from r2c.runtime.restorer import Restorer
@@ -133,6 +134,10 @@ class RestorePipeline:
         shading: before a reference-guided model restores a step with a usable reference, the re-render's valid
             pixels get the reference's low-pass shading (:func:`r2c.runtime.shading.correct_shading`, ~3 ms): a
             moved camera sees surfaces under another light; None = leave them as re-rendered.
+        keep_valid_below: when an image-only model (``restorer`` or ``fallback``) restores a step with fewer than
+            this share of pixels missing, the re-render's valid pixels are kept and only the holes come from the
+            model (:func:`r2c.runtime.keep_valid.keep_valid_pixels`): after a small move they are right already.
+            0 = always the model's output.
 
     The re-render's valid mask is passed to every model that takes one.
     """
@@ -152,7 +157,11 @@ class RestorePipeline:
         depth_cleaning: DepthCleanConfig | None = None,
         fallback: Restorer | str | os.PathLike[str] | None = None,
         shading: ShadingConfig | None = DEFAULT_SHADING,
+        keep_valid_below: float = KEEP_VALID_BELOW,
     ) -> None:
+        if not 0.0 <= keep_valid_below <= 1.0:
+            raise R2CError(f"keep_valid_below is a share of pixels in [0, 1], got {keep_valid_below}.")
+        self.keep_valid_below = float(keep_valid_below)
         if shading is not None and not isinstance(shading, ShadingConfig):
             raise R2CError(f"shading must be a ShadingConfig or None, got {type(shading).__name__}.")
         self.shading = shading
@@ -226,11 +235,14 @@ class RestorePipeline:
         if fallback:
             assert self.fallback is not None
             restored = self.fallback.restore(rendered.image, valid=rendered.valid)
+            restored = keep_valid_pixels(rendered.image, rendered.valid, restored, self.keep_valid_below)
         else:
             image = rendered.image
             if reference is not None and self.shading is not None:
                 image = correct_shading(image, rendered.valid, reference, self.shading)
             restored = self.restorer.restore(image, valid=rendered.valid, reference=reference)
+            if "reference" not in self.restorer.inputs:
+                restored = keep_valid_pixels(rendered.image, rendered.valid, restored, self.keep_valid_below)
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - tc) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
         if self.depth_cleaning is not None:
