@@ -42,6 +42,8 @@ def test_eval_refuses_missing_inputs(tmp_path: Path, capsys) -> None:
     assert "not a shift set" in capsys.readouterr().err
     assert main(["eval", str(SHIFTS), "--model", str(tmp_path / "missing.onnx")]) == 2
     assert "does not exist" in capsys.readouterr().err
+    assert main(["eval", str(SHIFTS), "--keep-valid-below", "1.5"]) == 2
+    assert "share of pixels in [0, 1]" in capsys.readouterr().err
 
 
 def test_region_metrics_only_see_the_region() -> None:
@@ -70,8 +72,9 @@ def test_telea_fills_only_missing_pixels_and_bins() -> None:
 def test_shipped_model_keeps_unshifted_views_and_fills_holes(tmp_path: Path, name: str) -> None:
     model = SHIFTS.parents[1].parent / "export" / f"{name}.onnx"
     out = tmp_path / "eval"
+    # --keep-valid-below 0: the model's own output, not the re-render's valid pixels put back after small moves.
     code = main(["eval", str(SHIFTS), "--model", str(model), "--family", "shift", "--displacements", "0.0", "0.1",
-                 "--out", str(out)])
+                 "--keep-valid-below", "0", "--out", str(out)])
     assert code == 0
     rows = {(r["displacement"], r["method"]): r for r in _summary(out)}
     # The bar for an unshifted view: the restorer must leave it intact (>= 35 dB).
