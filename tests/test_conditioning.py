@@ -239,6 +239,14 @@ def test_training_starts_from_an_exported_model_or_any_weight_file(ref_onnx: tup
         read_weights(tmp_path / "broken.onnx")
     with pytest.raises(R2CError, match="does not exist"):
         read_weights(tmp_path / "missing.pth")
+    # A network one level deeper starts from it and computes what it did (the new level enters as zero).
+    deeper = {"preset": None, **net.config.to_dict(), "enc_blocks": [1, 1, 1], "dec_blocks": [1, 1, 1]}
+    grown = R2CModule(net=deeper, init_weights=str(path))
+    grown.check_ready()
+    grown.setup("fit")
+    image, valid, reference = _inputs(h=32, w=48)
+    with torch.no_grad():
+        torch.testing.assert_close(grown.net.eval()(image, valid, reference), net(image, valid, reference))
     # A file for another architecture is refused before any training.
     other = R2CModule(net="r2c-tiny", init_weights=str(path))
     with pytest.raises(R2CError, match=r"does not fit|has shape"):

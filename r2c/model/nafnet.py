@@ -348,6 +348,37 @@ def load_image_weights(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> N
     net.load_state_dict(merged, strict=True)
 
 
+def deepen_state(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Fit the state dict of a NAFNet one level shallower than ``net`` to ``net``, keeping its function.
+
+    The shallow network's middle blocks become ``net``'s deepest encoder level (``net.config.enc_blocks[-1]`` must
+    equal their count), its ups and decoders shift one place down the lists, and ``net``'s new parts keep their
+    own initialisation except the deepest up-projection, set to zero: the new level's output is then added as
+    zero and the new decoder blocks start as the identity (zero ``beta``/``gamma``), so the deeper network first
+    computes what the shallow one did and training grows the extra context from there. Any other state dict is
+    returned unchanged (for :func:`load_image_weights` to accept or refuse).
+    """
+    levels = len(net.config.enc_blocks)
+    has_level = {i: any(k.startswith(f"encoders.{i}.") for k in state_dict) for i in (levels - 2, levels - 1)}
+    middle = {k.split(".")[1] for k in state_dict if k.startswith("middle_blks.")}
+    if levels < 2 or has_level[levels - 1] or not has_level[levels - 2] or len(middle) != net.config.enc_blocks[-1]:
+        return dict(state_dict)
+    own = net.state_dict()
+    deepened = {k: v.clone() for k, v in own.items()}
+    for name, value in state_dict.items():
+        first, _, rest = name.partition(".")
+        if first == "middle_blks":
+            name = f"encoders.{levels - 1}.{rest}"
+        elif first in ("ups", "decoders"):
+            index, _, tail = rest.partition(".")
+            name = f"{first}.{int(index) + 1}.{tail}"
+        deepened[name] = value
+    for name in own:
+        if name.startswith("ups.0."):
+            deepened[name] = torch.zeros_like(own[name])
+    return deepened
+
+
 def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides: Mapping[str, Any] | None = None
                    ) -> NAFNetConfig:
     """Turn a preset name, a dict (optionally with a ``preset`` key plus field overrides) or a config into a config.

@@ -24,7 +24,15 @@ from r2c.atomic import atomic_write_bytes, atomic_write_json
 from r2c.data.pair_store import encode_png
 from r2c.errors import R2CError
 from r2c.losses import R2CLoss, resolve_vgg16_weights
-from r2c.model import DEFAULT_PRESET, NAFNetConfig, build_nafnet, load_image_weights, preset_name, resolve_config
+from r2c.model import (
+    DEFAULT_PRESET,
+    NAFNetConfig,
+    build_nafnet,
+    deepen_state,
+    load_image_weights,
+    preset_name,
+    resolve_config,
+)
 from r2c.train.init_weights import read_weights
 
 VAL_METRICS_FILE = "val_metrics.json"
@@ -46,7 +54,8 @@ class R2CModule(L.LightningModule):
         lambda_ssim: weight of a 1 - SSIM structure term (0 = the paper's objective).
         init_weights: start from these weights (an r2c checkpoint, an official NAFNet ``.pth``, a
             ``.safetensors`` file or an exported r2c ``.onnx``; see :func:`r2c.train.init_weights.read_weights`);
-            an image-only file initialises a conditioned network's image path. Optimiser and schedule start
+            an image-only file initialises a conditioned network's image path, and one of a network one level
+            shallower is deepened to this one (:func:`r2c.model.nafnet.deepen_state`). Optimiser and schedule start
             fresh; to continue a run with its optimiser, resume it with ``--ckpt_path`` instead. Read when
             training starts (a resume's checkpoint then overrides them), so loading a checkpoint never needs it.
     """
@@ -114,7 +123,8 @@ class R2CModule(L.LightningModule):
             resolve_vgg16_weights(self.hparams.vgg_weights_path)
         if self.hparams.get("init_weights"):
             self._init_state = read_weights(self.hparams.init_weights)  # kept for setup(): read the file once
-            load_image_weights(build_nafnet(self.net.config), self._init_state)
+            probe = build_nafnet(self.net.config)
+            load_image_weights(probe, deepen_state(probe, self._init_state))
 
     def build_criterion(self) -> R2CLoss:
         hp = self.hparams
@@ -127,7 +137,7 @@ class R2CModule(L.LightningModule):
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.hparams.get("init_weights"):
             state = self._init_state if self._init_state is not None else read_weights(self.hparams.init_weights)
-            load_image_weights(self.net, state)
+            load_image_weights(self.net, deepen_state(self.net, state))
             self._init_state = None
         if stage == "fit" and self.criterion is None:
             self.criterion = self.build_criterion()

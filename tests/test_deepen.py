@@ -1,0 +1,50 @@
+"""A NAFNet one level shallower initialises a deeper one and keeps its function (r2c.model.deepen_state)."""
+
+from __future__ import annotations
+
+import torch
+
+from r2c.model import NAFNet, deepen_state, load_image_weights
+
+REF = ("image", "valid", "reference")
+
+
+def _random(net: NAFNet, seed: int) -> NAFNet:
+    gen = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen) * 0.2)
+    return net.eval()
+
+
+def _inputs(h: int = 64, w: int = 64) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(1)
+    valid = (torch.rand(2, 1, h, w, generator=gen) > 0.3).float()
+    return torch.rand(2, 3, h, w, generator=gen) * valid, valid, torch.rand(2, 3, h, w, generator=gen)
+
+
+def test_deepened_network_computes_what_the_shallow_one_did_and_then_learns() -> None:
+    shallow = _random(NAFNet(width=8, enc_blocks=(1, 2), middle_blocks=2, dec_blocks=(1, 1), inputs=REF), seed=0)
+    deep = NAFNet(width=8, enc_blocks=(1, 2, 2), middle_blocks=1, dec_blocks=(1, 1, 1), inputs=REF)
+    state = deepen_state(deep, shallow.state_dict())
+    load_image_weights(deep, state)
+    deep.eval()
+    image, valid, reference = _inputs()
+    with torch.no_grad():
+        torch.testing.assert_close(deep(image, valid, reference), shallow(image, valid, reference))
+    # The middle blocks moved to the deepest encoder level; the new up-projection starts at zero.
+    torch.testing.assert_close(state["encoders.2.1.conv1.weight"], shallow.state_dict()["middle_blks.1.conv1.weight"])
+    assert not state["ups.0.0.weight"].any()
+    # Nothing is frozen at zero: one step moves the new up-projection.
+    deep.train()
+    deep(image, valid, reference).square().mean().backward()
+    assert deep.ups[0][0].weight.grad.abs().sum() > 0
+
+
+def test_other_state_dicts_are_returned_as_they_are() -> None:
+    same = NAFNet(width=8, enc_blocks=(1, 2), middle_blocks=2, dec_blocks=(1, 1))
+    state = same.state_dict()
+    assert deepen_state(same, state).keys() == state.keys()
+    # The deeper network's deepest level must hold as many blocks as the shallow one's middle.
+    deep = NAFNet(width=8, enc_blocks=(1, 2, 1), middle_blocks=1, dec_blocks=(1, 1, 1))
+    assert deepen_state(deep, state).keys() == state.keys()
