@@ -24,11 +24,12 @@ from r2c.atomic import atomic_write_bytes, atomic_write_text
 from r2c.data.pair_store import encode_png
 from r2c.evaluation.metrics import score
 from r2c.evaluation.shiftset import ShiftItem, ShiftSet
-from r2c.runtime.keep_valid import KEEP_VALID_BELOW, keep_valid_pixels
+from r2c.runtime.keep_valid import KEEP_VALID_BELOW
+from r2c.runtime.pipeline import restore_rendered
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
-from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
+from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig
 
 METHODS = ("raw", "rerender", "telea", "ref-fill", "r2c", "r2c-unrelated", "r2c-noref")
 # Everything a results folder holds (evaluate + write_reports); `r2c eval` replaces only folders made of these.
@@ -87,15 +88,12 @@ def restore_outputs(
     ``keep_valid_below``: an image-only restoration (the model's or the fallback's) of a view with fewer missing
     pixels than this share keeps the re-render's valid pixels (:func:`r2c.runtime.keep_valid.keep_valid_pixels`,
     ``RestorePipeline``'s default); 0 = the model's output as it is."""
-    inputs = getattr(restorer, "inputs", ("image",))  # duck-typed restorers may predate the inputs
-    extra = {"valid": valid} if "valid" in inputs else {}
-    if "reference" not in inputs:
-        return {"r2c": keep_valid_pixels(image, valid, restorer.restore(image, **extra), keep_valid_below)}
     def run(reference: np.ndarray | None) -> np.ndarray:
-        if reference is None and fallback is not None:
-            return keep_valid_pixels(image, valid, fallback.restore(image, valid=valid), keep_valid_below)
-        shaded = image if reference is None or shading is None else correct_shading(image, valid, reference, shading)
-        return restorer.restore(shaded, reference=reference, **extra)
+        return restore_rendered(restorer, image, valid, reference, fallback=fallback, shading=shading,
+                                keep_valid_below=keep_valid_below)[0]
+
+    if "reference" not in getattr(restorer, "inputs", ("image",)):  # duck-typed restorers may predate the inputs
+        return {"r2c": run(None)}
 
     out = {}
     if view.references:

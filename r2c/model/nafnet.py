@@ -364,7 +364,7 @@ def deepen_state(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> dict[st
     if levels < 2 or has_level[levels - 1] or not has_level[levels - 2] or len(middle) != net.config.enc_blocks[-1]:
         return dict(state_dict)
     own = net.state_dict()
-    deepened = {k: v.clone() for k, v in own.items()}
+    deepened = dict(own)  # load_state_dict copies, so the live tensors can stand for the new parts
     for name, value in state_dict.items():
         first, _, rest = name.partition(".")
         if first == "middle_blks":

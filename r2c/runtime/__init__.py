@@ -27,6 +27,7 @@ _EXPORTS: dict[str, str] = {
     "WallClock": "r2c.runtime.executor",
     "Calibration": "r2c.runtime.pipeline",
     "RestorePipeline": "r2c.runtime.pipeline",
+    "restore_rendered": "r2c.runtime.pipeline",
     "DepthCleanConfig": "r2c.runtime.depth_clean",
     "clean_depth": "r2c.runtime.depth_clean",
     "StepResult": "r2c.runtime.pipeline",

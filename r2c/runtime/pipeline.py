@@ -106,6 +106,34 @@ class StepResult:
         return None if self.reprojection is None else self.reprojection.valid
 
 
+def restore_rendered(
+    restorer: Restorer, image: np.ndarray, valid: np.ndarray, reference: np.ndarray | None, *,
+    fallback: Restorer | None = None, shading: ShadingConfig | None = DEFAULT_SHADING,
+    keep_valid_below: float = KEEP_VALID_BELOW,
+) -> tuple[np.ndarray, bool]:
+    """Restore one re-render as :class:`RestorePipeline` does: the restoration step on its own, shared with
+    ``r2c eval`` so that both measure and run the same thing.
+
+    image: uint8 (H, W, 3) re-render; valid: bool (H, W) its valid mask; reference: uint8 (H, W, 3) training-camera
+    frame that already passed the agreement gate, or None. A reference-guided ``restorer`` left without a reference
+    hands the view to the image-only ``fallback`` when there is one; with a reference, the valid pixels first get
+    its ``shading`` (None = as re-rendered). An image-only restoration keeps the re-render's valid pixels when fewer
+    than ``keep_valid_below`` of the pixels are missing. Each model gets the inputs it takes (``Restorer.inputs``).
+    Returns the uint8 (H, W, 3) restored view and whether the fallback restored it.
+    """
+    inputs = getattr(restorer, "inputs", ("image",))  # duck-typed restorers may predate the inputs
+    use_fallback = fallback is not None and "reference" in inputs and reference is None
+    if use_fallback:
+        assert fallback is not None
+        restorer, inputs = fallback, fallback.inputs
+    given = {"valid": valid} if "valid" in inputs else {}
+    if "reference" not in inputs:
+        return keep_valid_pixels(image, valid, restorer.restore(image, **given), keep_valid_below), use_fallback
+    if reference is not None and shading is not None:
+        image = correct_shading(image, valid, reference, shading)
+    return restorer.restore(image, reference=reference, **given), use_fallback
+
+
 class RestorePipeline:
     """Reprojection followed by R2C restoration, with per-stage latency.
 
@@ -231,18 +259,10 @@ class RestorePipeline:
             reference, agreement = usable_reference(
                 rendered.image, rendered.valid, self.reference, self.reference_min_agreement
             )
-        fallback = self.fallback is not None and "reference" in self.restorer.inputs and reference is None
-        if fallback:
-            assert self.fallback is not None
-            restored = self.fallback.restore(rendered.image, valid=rendered.valid)
-            restored = keep_valid_pixels(rendered.image, rendered.valid, restored, self.keep_valid_below)
-        else:
-            image = rendered.image
-            if reference is not None and self.shading is not None:
-                image = correct_shading(image, rendered.valid, reference, self.shading)
-            restored = self.restorer.restore(image, valid=rendered.valid, reference=reference)
-            if "reference" not in self.restorer.inputs:
-                restored = keep_valid_pixels(rendered.image, rendered.valid, restored, self.keep_valid_below)
+        restored, fallback = restore_rendered(
+            self.restorer, rendered.image, rendered.valid, reference, fallback=self.fallback, shading=self.shading,
+            keep_valid_below=self.keep_valid_below,
+        )
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - tc) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}
         if self.depth_cleaning is not None:
