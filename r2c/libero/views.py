@@ -26,6 +26,7 @@ from r2c.runtime.restorer import Restorer
 # Restoration methods; each may run with the true or the estimated camera pose.
 METHODS: dict[str, str] = {
     "raw": "the moved camera's image as it is",
+    "rerender": "re-render into the training camera, holes left black (the paper's view without R2C)",
     "telea": "re-render into the training camera + OpenCV Telea inpainting of the holes",
     "r2c": "re-render + image-only R2C (valid mask as input)",
     "r2c-ref": "re-render + reference-guided R2C, reference picked from training-dataset frames",
@@ -67,6 +68,7 @@ class ViewCondition:
         restorer: the R2C model of ``r2c`` / ``r2c-ref`` (None for raw and telea).
         references: uint8 (H, W, 3) training-camera frames: candidates for the reference and the pose.
         pose_references: how many of ``references`` the pose estimator matches against.
+        fallback: image-only model that restores the frames where ``r2c-ref`` finds no usable reference.
     """
 
     def __init__(
@@ -77,6 +79,7 @@ class ViewCondition:
         restorer: Restorer | None = None,
         references: Sequence[np.ndarray] = (),
         pose_references: int = 2,
+        fallback: Restorer | None = None,
     ) -> None:
         self.name = name
         self.method, self.estimated = parse_condition(name)
@@ -85,13 +88,22 @@ class ViewCondition:
         if (self.method == "r2c-ref" or self.estimated) and not references:
             raise R2CError(f"condition '{name}' needs training-camera reference frames.")
         self.K, self.size = np.asarray(K, np.float64), size
-        self.references = list(references)
-        self.pose_references = self.references[: max(1, pose_references)]
-        self._pipeline = None if restorer is None else RestorePipeline(restorer, self._calibration(np.eye(4)))
+        self._pose_reference_count = max(1, pose_references)
+        self.set_references(references)
+        self._pipeline = (
+            None if restorer is None else RestorePipeline(restorer, self._calibration(np.eye(4)), fallback=fallback)
+        )
         self._T: np.ndarray | None = None
         self._T_true = np.eye(4)
         self._frame = 0
         self.report = ViewReport()
+
+    def set_references(self, references: Sequence[np.ndarray]) -> None:
+        """Offer ``references`` (uint8 (H, W, 3) training-camera frames) from the next episode on."""
+        if (self.method == "r2c-ref" or self.estimated) and not references:
+            raise R2CError(f"condition '{self.name}' needs training-camera reference frames.")
+        self.references = list(references)
+        self.pose_references = self.references[: self._pose_reference_count]
 
     def _calibration(self, T: np.ndarray) -> Calibration:
         return Calibration(self.K, self.K, T, self.size)
@@ -140,11 +152,11 @@ class ViewCondition:
         if self._T is None:
             self.report.raw_frames += 1
             return view.rgb
-        if self.method == "telea":
+        if self.method in ("telea", "rerender"):
             # The runtime's re-render, as RestorePipeline makes it (visibility check, bilinear colours).
             rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size, visibility_check=True,
                                  interpolation="bilinear")
-            return telea(rendered.image, ~rendered.valid)
+            return rendered.image if self.method == "rerender" else telea(rendered.image, ~rendered.valid)
         assert self._pipeline is not None
         result = self._pipeline.step(view.rgb, view.depth)
         self.report.restore_ms.append(float(result.latency_ms["total"]))
