@@ -19,7 +19,7 @@ find_python() {
   return 1
 }
 
-stamp_now=$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)
+stamp_now=$(cat pyproject.toml constraints.txt plugins/lerobot_env_r2c/pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ -x .venv/bin/python ] && [ "$(cat .venv/.setup-stamp 2>/dev/null)" = "$stamp_now" ]; then
   echo "setup: .venv is up to date"
   exit 0
@@ -31,6 +31,8 @@ echo "setup: creating .venv with $PY"
 .venv/bin/python -m pip install --quiet --upgrade pip
 # The toolkit extra (torch, Lightning, LeRobot, ...) on top of the robot runtime, plus tests and the simulator.
 .venv/bin/python -m pip install --quiet -c constraints.txt -e ".[toolkit,dev,sim]"
+# The LeRobot plugin that registers `--env.type=r2c_libero` (LeRobot imports installed `lerobot_env_*` packages).
+.venv/bin/python -m pip install --quiet --no-deps -e plugins/lerobot_env_r2c
 .venv/bin/python -m pip check
 echo "$stamp_now" > .venv/.setup-stamp
 echo "setup: done"

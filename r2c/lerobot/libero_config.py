@@ -90,7 +90,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
                         ShiftedLiberoEnv, suite, tid, suite_name, camera_name=cameras, init_states=self.init_states,
                         episode_length=self.episode_length, episode_index=i, n_envs=n_envs,
                         control_mode=self.control_mode, camera_name_mapping=self.camera_name_mapping, **kwargs,
-                    )  # fmt: skip
+                    )
                     for i in range(n_envs)
                 ]
                 if use_async_envs and n_envs > 1:

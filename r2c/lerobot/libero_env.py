@@ -98,6 +98,8 @@ class ShiftedLiberoEnv(LiberoEnv):
         references: a folder of nominal-camera PNG frames (upright, observation size); None renders the nominal
             camera at :data:`REFERENCE_STATES` (other than the episode's own) as the references.
         reference_count: how many references are offered to the reference picker and the pose estimator.
+        depth: render the agentview depth even for the ``nominal`` and ``raw`` views (the recorder needs it);
+            :attr:`last_rgbd` then holds the latest upright agentview RGB-D.
     """
 
     def __init__(
@@ -114,6 +116,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         fallback_model: str | None = None,
         references: str | None = None,
         reference_count: int = 4,
+        depth: bool = False,
         init_states: bool = True,
         hard_reset: bool = True,
         **kwargs: Any,
@@ -145,6 +148,8 @@ class ShiftedLiberoEnv(LiberoEnv):
         self.T_dst_src = np.eye(4)
         self._last_view: np.ndarray | None = None
         self.camera_moved_m = 0.0
+        self._depth = bool(depth) or view not in ("nominal", "raw")
+        self.last_rgbd: Any = None
 
     # -- the simulator --------------------------------------------------------------------------------------
     def _ensure_env(self) -> None:
@@ -157,7 +162,7 @@ class ShiftedLiberoEnv(LiberoEnv):
                 bddl_file_name=self._task_bddl_file,
                 camera_heights=self.observation_height,
                 camera_widths=self.observation_width,
-                camera_depths=self.view not in ("nominal", "raw"),
+                camera_depths=self._depth,
                 control_freq=self.control_freq,
                 hard_reset=self.hard_reset,
             )
@@ -291,7 +296,7 @@ class ShiftedLiberoEnv(LiberoEnv):
 
     def _format_raw_obs(self, raw_obs: dict[str, Any]) -> dict[str, Any]:
         observation = super()._format_raw_obs(raw_obs)
-        if self._condition is None or "agentview_image" not in self.camera_name:
+        if not self._depth or "agentview_image" not in self.camera_name:
             return observation
         from r2c.libero.env import RGBD
 
@@ -299,6 +304,9 @@ class ShiftedLiberoEnv(LiberoEnv):
         rgb = np.ascontiguousarray(np.asarray(raw_obs["agentview_image"])[::-1])
         depth = self._depth_metres(np.asarray(raw_obs["agentview_depth"]))[::-1]
         view = RGBD(rgb, np.ascontiguousarray(depth), self._intrinsics(), self._camera_pose())
+        self.last_rgbd = view
+        if self._condition is None:
+            return observation
         if not getattr(self, "_started", True):
             self._condition.start(view, self.T_dst_src)
             self._started = True

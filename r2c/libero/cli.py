@@ -9,6 +9,8 @@ from r2c.cli import dispatch
 TOOLS: dict[str, tuple[str, str]] = {
     "record": ("r2c.libero.record", "record LIBERO scenes with scripted arm motion into a LeRobot v3 dataset"),
     "demos": ("r2c.libero.demos", "record scripted-expert demonstrations of a touch task (LeRobot v3 dataset)"),
+    "pick-place": ("r2c.libero.pick_place_demos",
+                   "record scripted pick-and-place demonstrations in LeRobot's LIBERO layout (LeRobot v3 dataset)"),
     "rollout": ("r2c.libero.rollout", "closed-loop success of a policy under camera shifts, with and without CoRe"),
     "shifts": ("r2c.libero.shifts", "make a camera-shift set (nominal view and shifted RGB-D views)"),
 }

@@ -148,7 +148,7 @@ class PickPlaceExpert:
         signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
         for g in range(model.ngeom):
             body = model.body_id2name(int(model.geom_bodyid[g])) or ""
-            if not body.startswith(prefix) or model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
+            if not body.startswith(prefix) or (model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0):
                 continue
             centre, half = model.geom_aabb[g][:3], model.geom_aabb[g][3:]
             local = centre + signs * half

@@ -1,0 +1,153 @@
+"""The r2c_libero LeRobot env type, the pick-and-place expert and its LeRobot-layout recorder."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("lerobot")
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _lerobot_eval_env() -> dict[str, str]:
+    return {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "HF_HUB_OFFLINE": "1",
+            "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}  # fmt: skip
+
+
+def test_env_type_is_registered_with_lerobot_and_refuses_unknown_views() -> None:
+    from lerobot.envs.configs import EnvConfig
+
+    from r2c.errors import R2CError
+    from r2c.lerobot.libero_config import ENV_TYPE, R2CLiberoEnvConfig
+
+    assert EnvConfig.get_choice_class(ENV_TYPE) is R2CLiberoEnvConfig
+    cfg = R2CLiberoEnvConfig(task="libero_object", shift=0.5, view="r2c-ref")
+    # Everything LeRobot's LIBERO config sets stays as it is.
+    assert cfg.fps == 20 and cfg.control_mode == "relative"
+    assert cfg.features_map["pixels/agentview_image"] == "observation.images.image"
+    assert cfg.gym_kwargs["view"] == "r2c-ref" and cfg.gym_kwargs["shift"] == 0.5
+    with pytest.raises(R2CError, match="unknown --env.view"):
+        R2CLiberoEnvConfig(task="libero_object", view="blurred")
+    with pytest.raises(R2CError, match="unknown --env.pose"):
+        R2CLiberoEnvConfig(task="libero_object", pose="guessed")
+
+
+def test_plugin_distribution_registers_the_env_type_in_a_fresh_process() -> None:
+    """LeRobot's scripts import installed `lerobot_env_*` distributions; after that the type is known."""
+    code = (
+        "from lerobot.utils.import_utils import register_third_party_plugins\n"
+        "from lerobot.envs.configs import EnvConfig\n"
+        "register_third_party_plugins()\n"
+        "print(EnvConfig.get_choice_class('r2c_libero').__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=_lerobot_eval_env())
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("R2CLiberoEnvConfig")
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_moved_camera_views_share_the_episode_and_keep_the_wrist_camera() -> None:
+    from lerobot.envs.libero import _get_suite
+
+    from r2c.lerobot.libero_env import ShiftedLiberoEnv
+
+    suite = _get_suite("libero_object")
+    size = {"observation_height": 64, "observation_width": 64, "obs_type": "pixels_agent_pos"}
+    seen: dict[str, dict] = {}
+    for view, shift in (("nominal", 0.0), ("raw", 0.3), ("rerender", 0.3)):
+        env = ShiftedLiberoEnv(suite, 0, "libero_object", shift=shift, view=view, **size)
+        try:
+            obs, info = env.reset(seed=0)
+            seen[view] = {"image": obs["pixels"]["image"].copy(), "wrist": obs["pixels"]["image2"].copy(),
+                          "T": env.T_dst_src.copy(), "moved": info["camera_moved_m"], "state": info["init_state"]}
+            obs, _, _, _, info = env.step(np.zeros(7, dtype=np.float32))
+            assert obs["pixels"]["image"].shape == (64, 64, 3) and obs["pixels"]["image"].dtype == np.uint8
+        finally:
+            env.close()
+    assert seen["nominal"]["moved"] == 0.0
+    assert seen["raw"]["moved"] == pytest.approx(0.3, abs=1e-3)
+    # The same episode (initial state, camera placement) whatever the view.
+    assert seen["raw"]["state"] == seen["rerender"]["state"] == 0
+    np.testing.assert_allclose(seen["raw"]["T"], seen["rerender"]["T"])
+    # The wrist camera is never moved or restored.
+    np.testing.assert_array_equal(seen["raw"]["wrist"], seen["nominal"]["wrist"])
+    # The moved camera sees another image; the re-render has black holes and is closer to the nominal view.
+    nominal = seen["nominal"]["image"].astype(np.float64)
+    raw_err = np.abs(seen["raw"]["image"] - nominal).mean()
+    rerender = seen["rerender"]["image"]
+    holes = np.all(rerender == 0, axis=-1)
+    assert raw_err > 10
+    assert 0.0 < holes.mean() < 0.6
+    assert np.abs(rerender.astype(np.float64) - nominal)[~holes].mean() < 0.5 * raw_err
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_pick_place_expert_succeeds_by_liberos_predicate() -> None:
+    from r2c.libero.env import LiberoScene, resolve_task
+    from r2c.libero.pick_place import run_expert
+
+    with LiberoScene(resolve_task("libero_object", 3), 64, 64) as scene:
+        scene.reset(25, seed=25, settle_steps=10)
+        assert not scene.env.check_success()
+        result = run_expert(scene.env, np.random.default_rng(25))
+    assert result["success"], result
+    assert 60 < result["steps"] < 280
+
+
+def _tiny_libero_act(path: Path, size: int) -> Path:
+    """A small ACT in LeRobot's LIBERO layout (two cameras, 8-dim state), saved as lerobot-train saves one."""
+    import torch
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    torch.manual_seed(0)
+    images = ("observation.images.image", "observation.images.image2")
+    cfg = ACTConfig(
+        pretrained_backbone_weights=None, use_vae=False, dim_model=32, n_heads=2, dim_feedforward=64,
+        n_encoder_layers=1, n_decoder_layers=1, chunk_size=4, n_action_steps=2, device="cpu",
+        input_features={
+            **{k: PolicyFeature(FeatureType.VISUAL, (3, size, size)) for k in images},
+            "observation.state": PolicyFeature(FeatureType.STATE, (8,)),
+        },
+        output_features={"action": PolicyFeature(FeatureType.ACTION, (7,))},
+    )  # fmt: skip
+    stats = {
+        **{k: {"mean": torch.full((3, 1, 1), 0.5), "std": torch.full((3, 1, 1), 0.2)} for k in images},
+        "observation.state": {"mean": torch.zeros(8), "std": torch.ones(8)},
+        "action": {"mean": torch.zeros(7), "std": torch.full((7,), 0.1)},
+    }
+    policy = ACTPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=stats)
+    policy.save_pretrained(path)
+    pre.save_pretrained(path)
+    post.save_pretrained(path)
+    return path
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_lerobot_eval_runs_a_libero_policy_under_a_moved_camera_with_r2c(tmp_path: Path) -> None:
+    policy = _tiny_libero_act(tmp_path / "policy", 64)
+    out = tmp_path / "eval"
+    cmd = [
+        str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={policy}", "--policy.device=cpu",
+        "--env.type=r2c_libero", "--env.task=libero_object", "--env.task_ids=[0]", "--env.shift=0.3",
+        "--env.view=r2c-ref", "--env.observation_height=64", "--env.observation_width=64",
+        "--env.episode_length=4", "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}",
+    ]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, env=_lerobot_eval_env(), cwd=ROOT, timeout=900)
+    assert run.returncode == 0, (run.stdout[-2000:], run.stderr[-4000:])
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1
+    assert 0.0 <= info["overall"]["pc_success"] <= 100.0
