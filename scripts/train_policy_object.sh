@@ -4,26 +4,31 @@
 # lerobot-train (ACT, resumes from its last checkpoint) -> r2c export policy (float16 + reference frames).
 #   bash scripts/train_policy_object.sh            # every step; a finished step is skipped, training resumes
 #   STEPS=20000 bash scripts/train_policy_object.sh
-# Initial states 20-44 are recorded; lerobot-eval starts its episodes from states 0, 1, 2, ... (20 per task
+# Initial states 20-39 are recorded; lerobot-eval starts its episodes from states 0, 1, 2, ... (20 per task
 # never reach 20) and r2c_libero renders its default reference frames at states 45-49.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export MUJOCO_GL="${MUJOCO_GL:-egl}" WANDB_MODE=offline HF_HUB_OFFLINE=1
 PY=.venv/bin/python
 STEPS="${STEPS:-20000}"
-STATES="${STATES:-20-44}"
-for part in "a 0 1 2 3 4" "b 5 6 7 8 9"; do
-  set -- $part
-  name=$1; shift
-  [ -d "datasets/object-pp-$name" ] || .venv/bin/r2c libero pick-place --out "datasets/object-pp-$name" \
-    --tasks "$@" --init-states "$STATES" --seed 0 --quiet &
-done
+STATES="${STATES:-20-39}"
+# One dataset per task (each written atomically, so an interrupted run keeps the finished tasks), two at a time.
+record_tasks() {
+  for task in "$@"; do
+    [ -d "datasets/object-pp-parts/task-$task" ] || .venv/bin/r2c libero pick-place \
+      --out "datasets/object-pp-parts/task-$task" --tasks "$task" --init-states "$STATES" --seed 0 --quiet
+  done
+}
+record_tasks 0 2 4 6 8 &
+record_tasks 1 3 5 7 9 &
 wait
 if [ ! -d datasets/object-pp ]; then
   $PY - <<'PY'
+from pathlib import Path
 from lerobot.datasets.dataset_tools import merge_datasets
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-parts = [LeRobotDataset(f"local/object-pp-{p}", root=f"datasets/object-pp-{p}") for p in "ab"]
+roots = sorted(Path("datasets/object-pp-parts").glob("task-*"), key=lambda p: int(p.name.split("-")[1]))
+parts = [LeRobotDataset(f"local/object-pp-{p.name}", root=p) for p in roots]
 merge_datasets(parts, "local/object-pp", output_dir="datasets/object-pp")
 PY
 fi

@@ -176,6 +176,8 @@ def record(config: PickPlaceDemoConfig, argv: Sequence[str] = (), quiet: bool = 
                 env = ShiftedLiberoEnv(
                     suite, task, config.suite, view="nominal", depth=True, obs_type="pixels_agent_pos",
                     observation_height=config.height, observation_width=config.width,
+                    # A soft reset (no model rebuild) halves an episode's time; the initial state is set anyway.
+                    hard_reset=False,
                 )  # fmt: skip
             seed = episode_seed(config.seed, task, state, repeat)
             frames, success = run_demo(env, state, seed, config.max_steps, processor)
