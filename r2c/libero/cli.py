@@ -11,6 +11,8 @@ TOOLS: dict[str, tuple[str, str]] = {
     "demos": ("r2c.libero.demos", "record scripted-expert demonstrations of a touch task (LeRobot v3 dataset)"),
     "pick-place": ("r2c.libero.pick_place_demos",
                    "record scripted pick-and-place demonstrations in LeRobot's LIBERO layout (LeRobot v3 dataset)"),
+    "benchmark": ("r2c.libero.benchmark",
+                  "closed-loop success of a LeRobot LIBERO policy per view and camera shift, through lerobot-eval"),
     "rollout": ("r2c.libero.rollout", "closed-loop success of a policy under camera shifts, with and without CoRe"),
     "shifts": ("r2c.libero.shifts", "make a camera-shift set (nominal view and shifted RGB-D views)"),
 }

@@ -15,7 +15,6 @@ import argparse
 import contextlib
 import hashlib
 import json
-import math
 import os
 import sys
 import time
@@ -30,6 +29,7 @@ from r2c.atomic import atomic_write_json, atomic_write_text
 from r2c.errors import R2CError
 from r2c.libero.env import AGENTVIEW, LiberoScene, resolve_task
 from r2c.libero.selection import parse_index_list
+from r2c.libero.statistics import wilson_interval
 
 DEFAULT_POLICY = Path("export/policy-libero")
 DEFAULT_DISPLACEMENTS = (0.0, 0.1, 0.2, 0.3, 0.5)
@@ -76,16 +76,6 @@ class EpisodeSpec:
 
     displacement: float
     index: int
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score 95 % interval of a success rate (0, 1 for n = 0)."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def _seed(*parts: int) -> int:

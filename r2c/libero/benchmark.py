@@ -1,0 +1,256 @@
+"""`r2c libero benchmark`: closed-loop success of a LeRobot LIBERO policy under camera shifts, view by view.
+
+Each cell of the grid (view, pose source, shift) is one ``lerobot-eval --env.type=r2c_libero`` run: LeRobot's
+own evaluation loop, LIBERO's task predicates, the same episodes (task, initial state, camera placement) in
+every cell. A cell is written to ``OUT/cells/<cell>/`` only when its run finished (it runs in a temporary folder
+that is renamed), so an interrupted benchmark resumes with the cells it lacks. The summary pairs the episodes of
+two views at the same shift: success per view and shift (overall and per task, Wilson 95 % intervals) and exact
+McNemar tests of the paper's comparisons (reference-guided R2C against Telea and against the bare re-render,
+image-only R2C against Telea). See docs/policy.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from r2c.atomic import atomic_write_json, atomic_write_text
+from r2c.errors import R2CError
+from r2c.libero.statistics import mcnemar_exact, wilson_interval
+
+VIEWS = ("nominal", "raw", "rerender", "telea", "r2c", "r2c-ref")
+DEFAULT_SHIFTS = (0.0, 0.1, 0.3, 0.5, 0.7, 0.9)
+# (a, b): is view a better than view b on the same episodes?
+COMPARISONS = (("r2c-ref", "telea"), ("r2c-ref", "rerender"), ("r2c", "telea"), ("r2c-ref", "r2c"),
+               ("telea", "raw"))  # fmt: skip
+CELLS_DIR = "cells"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One lerobot-eval run: the policy sees ``view`` of a camera moved ``shift`` m, with the true or estimated pose."""
+
+    view: str
+    shift: float
+    pose: str = "true"
+
+    @property
+    def name(self) -> str:
+        suffix = "-est" if self.pose == "estimated" else ""
+        return f"{self.view}{suffix}@{self.shift:.1f}"
+
+
+@dataclass(frozen=True)
+class BenchmarkConfig:
+    """Everything that fixes the benchmark's episodes (a resumed run must match it)."""
+
+    policy: str
+    suite: str
+    task_ids: tuple[int, ...]
+    episodes: int
+    shifts: tuple[float, ...]
+    views: tuple[str, ...]
+    poses: tuple[str, ...]
+    size: int
+    camera_seed: int
+    seed: int
+    episode_length: int | None = None
+
+    def cells(self) -> list[Cell]:
+        """The grid: ``nominal`` once (no move), every other view at every shift and pose source."""
+        cells = [Cell("nominal", 0.0)] if "nominal" in self.views else []
+        for shift in self.shifts:
+            for view in self.views:
+                if view == "nominal":
+                    continue
+                for pose in self.poses:
+                    if pose == "estimated" and (view == "raw" or shift == 0.0):
+                        continue
+                    cells.append(Cell(view, shift, pose))
+        return cells
+
+
+def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path) -> list[str]:
+    """The ``lerobot-eval`` command line of one cell."""
+    exe = Path(sys.executable).with_name("lerobot-eval")
+    cmd = [
+        str(exe) if exe.exists() else "lerobot-eval", f"--policy.path={config.policy}", "--policy.device=cpu",
+        "--env.type=r2c_libero", f"--env.task={config.suite}",
+        f"--env.task_ids=[{','.join(str(t) for t in config.task_ids)}]", f"--env.shift={cell.shift}",
+        f"--env.view={cell.view}", f"--env.pose={cell.pose}", f"--env.camera_seed={config.camera_seed}",
+        f"--env.observation_height={config.size}", f"--env.observation_width={config.size}",
+        f"--eval.n_episodes={config.episodes}", "--eval.batch_size=1", f"--seed={config.seed}",
+        f"--output_dir={output_dir}",
+    ]  # fmt: skip
+    if config.episode_length is not None:
+        cmd.append(f"--env.episode_length={config.episode_length}")
+    return cmd
+
+
+def run_cell(config: BenchmarkConfig, cell: Cell, out: Path, quiet: bool = False) -> dict[str, Any]:
+    """Run one cell unless it is already done; returns its ``eval_info.json``."""
+    final = out / CELLS_DIR / cell.name
+    info_path = final / "eval_info.json"
+    if info_path.is_file():
+        return json.loads(info_path.read_text())
+    partial = out / CELLS_DIR / f".{cell.name}.partial"
+    shutil.rmtree(partial, ignore_errors=True)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1",
+           "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # fmt: skip
+    started = time.perf_counter()
+    log = out / CELLS_DIR / f".{cell.name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as handle:
+        code = subprocess.call(eval_command(config, cell, partial), stdout=handle, stderr=subprocess.STDOUT, env=env)
+    if code != 0 or not (partial / "eval_info.json").is_file():
+        tail = log.read_text(errors="replace")[-1500:]
+        raise R2CError(f"lerobot-eval failed for cell {cell.name} (exit {code}); its log ends:\n{tail}")
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(partial, final)
+    log.unlink(missing_ok=True)
+    if not quiet:
+        print(f"cell {cell.name}: done in {time.perf_counter() - started:.0f} s", flush=True)
+    return json.loads(info_path.read_text())
+
+
+def episode_successes(info: dict[str, Any]) -> dict[tuple[int, int], bool]:
+    """``{(task_id, episode index): success}`` from a lerobot-eval ``eval_info.json``."""
+    out: dict[tuple[int, int], bool] = {}
+    for task in info.get("per_task", []):
+        for i, success in enumerate(task["metrics"]["successes"]):
+            out[(int(task["task_id"]), i)] = bool(success)
+    return out
+
+
+def summarise(infos: dict[str, dict[str, Any]], config: BenchmarkConfig) -> dict[str, Any]:
+    """The benchmark JSON from the finished cells' eval infos (keyed by cell name)."""
+    episodes = {name: episode_successes(info) for name, info in infos.items()}
+    success: dict[str, dict[str, float]] = {}
+    interval: dict[str, dict[str, list[float]]] = {}
+    per_task: dict[str, dict[str, dict[str, float]]] = {}
+    for cell in config.cells():
+        runs = episodes.get(cell.name)
+        if not runs:
+            continue
+        row = cell.name.split("@")[0]
+        key = f"{cell.shift:.1f}"
+        hits, n = sum(runs.values()), len(runs)
+        success.setdefault(row, {})[key] = round(hits / n, 4)
+        interval.setdefault(row, {})[key] = [round(x, 4) for x in wilson_interval(hits, n)]
+        for task in sorted({t for t, _ in runs}):
+            values = [s for (t, _), s in runs.items() if t == task]
+            per_task.setdefault(row, {}).setdefault(key, {})[str(task)] = round(sum(values) / len(values), 4)
+    tests: dict[str, dict[str, dict[str, float | int]]] = {}
+    for shift in config.shifts:
+        for pose in config.poses:
+            suffix = "-est" if pose == "estimated" else ""
+            for a, b in COMPARISONS:
+                name_a = f"{a}{suffix if a != 'raw' else ''}@{shift:.1f}"
+                name_b = f"{b}{suffix if b != 'raw' else ''}@{shift:.1f}"
+                if name_a not in episodes or name_b not in episodes:
+                    continue
+                common = sorted(set(episodes[name_a]) & set(episodes[name_b]))
+                result = mcnemar_exact([episodes[name_a][k] for k in common], [episodes[name_b][k] for k in common])
+                tests.setdefault(f"{a}{suffix} vs {b}{suffix if b != 'raw' else ''}", {})[f"{shift:.1f}"] = {
+                    **result, "n": len(common),
+                }
+    return {"success": success, "interval95": interval, "per_task": per_task, "mcnemar": tests,
+            "cells": sorted(infos), "config": asdict(config)}  # fmt: skip
+
+
+def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
+    """Success per view (rows) and shift (columns) as a Markdown table, with the McNemar p-values below."""
+    keys = [f"{s:.1f}" for s in config.shifts]
+    lines = ["| view | " + " | ".join(f"{k} m" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for row, values in summary["success"].items():
+        cells = []
+        for k in keys:
+            if k in values:
+                lo, hi = summary["interval95"][row][k]
+                cells.append(f"{100 * values[k]:.0f} % [{100 * lo:.0f}-{100 * hi:.0f}]")
+            else:
+                cells.append("")
+        lines.append(f"| {row} | " + " | ".join(cells) + " |")
+    if summary["mcnemar"]:
+        lines += ["", "| paired test (exact McNemar p; a-only / b-only episodes) | "
+                  + " | ".join(f"{k} m" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]  # fmt: skip
+        for name, values in summary["mcnemar"].items():
+            cells = [f"{values[k]['p']:.3g} ({values[k]['a_only']}/{values[k]['b_only']})" if k in values else ""
+                     for k in keys]  # fmt: skip
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def run(config: BenchmarkConfig, out: Path, workers: int = 2, quiet: bool = False) -> dict[str, Any]:
+    """Run every missing cell (``workers`` at a time), then write ``benchmark.json`` and ``table.md``."""
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = out / "config.json"
+    if stamp.is_file() and json.loads(stamp.read_text()) != json.loads(json.dumps(asdict(config))):
+        raise R2CError(f"{out} holds a benchmark with other settings; choose a new --out or remove it.")
+    atomic_write_json(stamp, asdict(config))
+    cells = config.cells()
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        infos = dict(zip([c.name for c in cells], pool.map(lambda c: run_cell(config, c, out, quiet), cells),
+                         strict=True))  # fmt: skip
+    summary = summarise(infos, config)
+    atomic_write_json(out / "benchmark.json", summary)
+    atomic_write_text(out / "table.md", markdown_table(summary, config))
+    if not quiet:
+        print(markdown_table(summary, config))
+    return summary
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="r2c libero benchmark",
+        description="Closed-loop success of a LeRobot LIBERO policy under camera shifts, for each view "
+        "(nominal, raw, re-render, Telea, R2C, reference-guided R2C), through lerobot-eval --env.type=r2c_libero.",
+    )
+    parser.add_argument("--policy", required=True, help="a LeRobot policy folder or hub id (LIBERO layout)")
+    parser.add_argument("--out", type=Path, required=True, help="results folder (an existing one is resumed)")
+    parser.add_argument("--suite", default="libero_object")
+    parser.add_argument("--task-ids", nargs="+", type=int, default=list(range(10)))
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per task and cell (initial states 0..N-1)")
+    parser.add_argument("--shifts", nargs="+", type=float, default=list(DEFAULT_SHIFTS))
+    parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
+    parser.add_argument("--poses", nargs="+", default=["true"], choices=["true", "estimated"])
+    parser.add_argument("--size", type=int, default=128, help="observation height and width (the policy's)")
+    parser.add_argument("--camera-seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=1000, help="lerobot-eval's --seed")
+    parser.add_argument("--episode-length", type=int, default=None, help="control steps (default: LeRobot's)")
+    parser.add_argument("--workers", type=int, default=2, help="cells run side by side")
+    parser.add_argument("--quiet", action="store_true")
+    return parser
+
+
+def main(argv: Sequence[str]) -> int:
+    args = build_parser().parse_args(list(argv))
+    if args.episodes < 1 or args.workers < 1:
+        raise R2CError("--episodes and --workers must be at least 1.")
+    if any(not 0.0 <= s <= 2.0 for s in args.shifts):
+        raise R2CError("every --shifts value must be between 0 and 2 metres.")
+    policy = args.policy
+    if Path(policy).exists():
+        if not (Path(policy) / "config.json").is_file():
+            raise R2CError(f"{policy} is not a saved LeRobot policy (no config.json).")
+        policy = str(Path(policy).resolve())
+    config = BenchmarkConfig(
+        policy, args.suite, tuple(args.task_ids), args.episodes, tuple(args.shifts), tuple(args.views),
+        tuple(args.poses), args.size, args.camera_seed, args.seed, args.episode_length,
+    )  # fmt: skip
+    run(config, args.out, workers=args.workers, quiet=args.quiet)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

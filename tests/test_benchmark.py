@@ -1,0 +1,86 @@
+"""`r2c libero benchmark`: the grid of cells, paired statistics and the summary of lerobot-eval results."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from r2c.errors import R2CError
+from r2c.libero.benchmark import BenchmarkConfig, Cell, eval_command, markdown_table, run, summarise
+from r2c.libero.statistics import mcnemar_exact, wilson_interval
+
+
+def _config(**kw: object) -> BenchmarkConfig:
+    base = dict(policy="p", suite="libero_object", task_ids=(0, 1), episodes=4, shifts=(0.0, 0.5),
+                views=("nominal", "raw", "rerender", "telea", "r2c-ref"), poses=("true",), size=64, camera_seed=0,
+                seed=1000)  # fmt: skip
+    base.update(kw)
+    return BenchmarkConfig(**base)  # type: ignore[arg-type]
+
+
+def _info(successes: dict[int, list[bool]]) -> dict:
+    """An eval_info.json as lerobot-eval writes it (only the fields the summary reads)."""
+    return {"per_task": [{"task_group": "libero_object", "task_id": t, "metrics": {"successes": s}}
+                         for t, s in successes.items()]}  # fmt: skip
+
+
+def test_mcnemar_counts_discordant_pairs_and_gives_the_exact_p() -> None:
+    a = [True] * 8 + [False] * 2
+    b = [False] * 8 + [False] * 2
+    result = mcnemar_exact(a, b)
+    assert (result["a_only"], result["b_only"]) == (8, 0)
+    assert result["p"] == pytest.approx(2 / 2**8)
+    assert mcnemar_exact([True, False], [True, False])["p"] == 1.0
+    # Symmetric in its argument order, and never above 1.
+    assert mcnemar_exact(b, a)["p"] == result["p"]
+    assert mcnemar_exact([True, False], [False, True])["p"] == 1.0
+    with pytest.raises(ValueError):
+        mcnemar_exact([True], [True, False])
+    lo, hi = wilson_interval(8, 10)
+    assert lo < 0.8 < hi
+
+
+def test_grid_runs_nominal_once_and_skips_estimated_poses_where_they_mean_nothing() -> None:
+    cfg = _config(poses=("true", "estimated"))
+    names = [c.name for c in cfg.cells()]
+    assert names.count("nominal@0.0") == 1
+    assert "raw@0.5" in names and "raw-est@0.5" not in names
+    assert "r2c-ref-est@0.5" in names and "r2c-ref-est@0.0" not in names
+    assert "rerender@0.0" in names  # the re-render's own cost at 0 m
+    cmd = eval_command(cfg, Cell("r2c-ref", 0.5, "estimated"), Path("/tmp/x"))
+    assert "--env.type=r2c_libero" in cmd and "--env.view=r2c-ref" in cmd and "--env.pose=estimated" in cmd
+    assert "--env.task_ids=[0,1]" in cmd and "--env.observation_height=64" in cmd
+
+
+def test_summary_pairs_episodes_of_views_at_the_same_shift() -> None:
+    cfg = _config()
+    infos = {
+        "nominal@0.0": _info({0: [True] * 4, 1: [True, True, True, False]}),
+        "raw@0.5": _info({0: [False] * 4, 1: [False] * 4}),
+        "rerender@0.5": _info({0: [True, False, False, False], 1: [False] * 4}),
+        "telea@0.5": _info({0: [True, True, False, False], 1: [False] * 4}),
+        "r2c-ref@0.5": _info({0: [True] * 4, 1: [True, True, True, False]}),
+    }
+    summary = summarise(infos, cfg)
+    assert summary["success"]["nominal"]["0.0"] == 0.875
+    assert summary["success"]["raw"]["0.5"] == 0.0
+    assert summary["per_task"]["r2c-ref"]["0.5"] == {"0": 1.0, "1": 0.75}
+    test = summary["mcnemar"]["r2c-ref vs telea"]["0.5"]
+    assert (test["a_only"], test["b_only"], test["n"]) == (5, 0, 8)
+    assert test["p"] == pytest.approx(2 / 2**5)
+    table = markdown_table(summary, cfg)
+    assert "| r2c-ref |" in table and "r2c-ref vs rerender" in table
+
+
+def test_finished_cells_are_not_run_again_and_other_settings_are_refused(tmp_path: Path) -> None:
+    cfg = _config(views=("raw",), shifts=(0.5,))
+    cell = tmp_path / "cells" / "raw@0.5"
+    cell.mkdir(parents=True)
+    (cell / "eval_info.json").write_text(json.dumps(_info({0: [True, False], 1: [False, False]})))
+    summary = run(cfg, tmp_path, workers=1, quiet=True)  # would fail if it called lerobot-eval with policy "p"
+    assert summary["success"]["raw"]["0.5"] == 0.25
+    assert (tmp_path / "table.md").is_file() and (tmp_path / "benchmark.json").is_file()
+    with pytest.raises(R2CError, match="other settings"):
+        run(_config(views=("raw",), shifts=(0.5,), episodes=9), tmp_path, workers=1, quiet=True)
