@@ -74,6 +74,23 @@ def test_summary_pairs_episodes_of_views_at_the_same_shift() -> None:
     assert "| r2c-ref |" in table and "r2c-ref vs rerender" in table
 
 
+def test_failure_types_follow_what_the_simulator_saw(tmp_path: Path) -> None:
+    pytest.importorskip("lerobot")
+    from r2c.lerobot.libero_env import failure_kind
+    from r2c.libero.benchmark import read_failures
+
+    base = {"success": False, "target": "milk_1", "lifted": [], "placed": [], "pushed": []}
+    assert failure_kind({**base, "success": True}) is None
+    assert failure_kind({**base, "lifted": ["ketchup_1"]}) == "inconsistent"
+    assert failure_kind({**base, "placed": ["ketchup_1"], "lifted": ["milk_1"]}) == "inconsistent"
+    assert failure_kind({**base, "lifted": ["milk_1"]}) == "manipulation"
+    assert failure_kind({**base, "pushed": ["milk_1"]}) == "manipulation"
+    assert failure_kind(base) == "no-attempt"
+    log = tmp_path / "episodes.jsonl"
+    log.write_text('{"failure": "manipulation"}\n{"failure": null}\n{"failure": "no-attempt"}\n{"fail')
+    assert read_failures(log) == {"manipulation": 1, "inconsistent": 0, "no-attempt": 1}
+
+
 def test_finished_cells_are_not_run_again_and_other_settings_are_refused(tmp_path: Path) -> None:
     cfg = _config(views=("raw",), shifts=(0.5,))
     cell = tmp_path / "cells" / "raw@0.5"

@@ -33,9 +33,9 @@ def test_env_type_is_registered_with_lerobot_and_refuses_unknown_views() -> None
     assert cfg.fps == 20 and cfg.control_mode == "relative"
     assert cfg.features_map["pixels/agentview_image"] == "observation.images.image"
     assert cfg.gym_kwargs["view"] == "r2c-ref" and cfg.gym_kwargs["shift"] == 0.5
-    with pytest.raises(R2CError, match="unknown --env.view"):
+    with pytest.raises(R2CError, match=r"unknown --env\.view"):
         R2CLiberoEnvConfig(task="libero_object", view="blurred")
-    with pytest.raises(R2CError, match="unknown --env.pose"):
+    with pytest.raises(R2CError, match=r"unknown --env\.pose"):
         R2CLiberoEnvConfig(task="libero_object", pose="guessed")
 
 

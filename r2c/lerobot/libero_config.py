@@ -42,6 +42,8 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
         fallback_model: image-only model for frames with no usable reference (``r2c-ref``).
         references: folder of nominal-camera PNG frames; unset: rendered at initial states 45-49.
         reference_count: references offered to the reference picker and the pose estimator.
+        episode_log: JSONL file that gets one line per finished episode (success, target, objects lifted,
+            placed and pushed, failure type); unset, nothing is written.
     """
 
     shift: float = 0.0
@@ -52,6 +54,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
     fallback_model: str | None = None
     references: str | None = None
     reference_count: int = 4
+    episode_log: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -66,6 +69,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
         kwargs.update(
             shift=self.shift, view=self.view, pose=self.pose, camera_seed=self.camera_seed, model=self.model,
             fallback_model=self.fallback_model, references=self.references, reference_count=self.reference_count,
+            episode_log=self.episode_log,
         )  # fmt: skip
         return kwargs
 

@@ -85,6 +85,76 @@ def _seed(*parts: int) -> int:
     return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1)[0])
 
 
+LIFTED_M = 0.05  # an object raised this far above where it started was picked up
+
+
+class _OutcomeTracker:
+    """What the policy did to the scene's movable objects in one episode (read from the simulator state)."""
+
+    def __init__(self, env: Any, seed: int | None) -> None:
+        self.env, self.seed = env, seed
+        interest = list(getattr(env, "obj_of_interest", []) or [])
+        self.target = interest[0] if interest else None
+        self.container = interest[1] if len(interest) > 1 else None
+        self.names = [n for n in env.objects_dict if n != self.container]
+        self.start = {n: self._pos(n) for n in self.names}
+        self.lifted: set[str] = set()
+        self.steps = 0
+        self.success_step: int | None = None
+
+    def _pos(self, name: str) -> np.ndarray:
+        sim = self.env.sim
+        return np.array(sim.data.body_xpos[sim.model.body_name2id(self.env.objects_dict[name].root_body)])
+
+    def update(self, success: bool) -> None:
+        self.steps += 1
+        if success and self.success_step is None:
+            self.success_step = self.steps
+        for name in self.names:
+            if self._pos(name)[2] - self.start[name][2] > LIFTED_M:
+                self.lifted.add(name)
+
+    def _in_container(self, name: str) -> bool:
+        if self.container is None:
+            return False
+        sim = self.env.sim
+        site = f"{self.container}_contain_region"
+        if site not in sim.model.site_names:
+            return False
+        sid = sim.model.site_name2id(site)
+        centre, half = np.array(sim.data.site_xpos[sid]), np.abs(np.array(sim.model.site_size[sid]))
+        return bool(np.all(np.abs(self._pos(name) - centre) <= half + np.array([0.0, 0.0, 0.01])))
+
+    def summary(self) -> dict[str, Any]:
+        placed = [n for n in self.names if self._in_container(n)]
+        moved = [n for n in self.names if np.linalg.norm(self._pos(n)[:2] - self.start[n][:2]) > 0.02]
+        record = {
+            "seed": self.seed, "steps": self.steps, "success": self.success_step is not None,
+            "success_step": self.success_step, "target": self.target, "lifted": sorted(self.lifted),
+            "placed": placed, "pushed": sorted(set(moved) - self.lifted),
+        }  # fmt: skip
+        record["failure"] = failure_kind(record)
+        return record
+
+
+def failure_kind(record: dict[str, Any]) -> str | None:
+    """The paper's failure types from an episode record (None for a success).
+
+    ``inconsistent``: a local success that does not fit the task (another object than the target was lifted or
+    placed); ``manipulation``: the target was lifted or pushed but not placed (a local manipulation failure);
+    ``no-attempt``: nothing was picked up or pushed.
+    """
+    if record["success"]:
+        return None
+    target = record["target"]
+    others = [n for n in record["lifted"] + record["placed"] if n != target]
+    if others:
+        return "inconsistent"
+    if target in record["lifted"] or target in record["pushed"] or target in record["placed"]:
+        return "manipulation"
+    return "no-attempt"
+
+
 class ShiftedLiberoEnv(LiberoEnv):
     """LeRobot's ``LiberoEnv`` under a moved agentview camera; see the module docstring.
 
@@ -100,6 +170,8 @@ class ShiftedLiberoEnv(LiberoEnv):
         reference_count: how many references are offered to the reference picker and the pose estimator.
         depth: render the agentview depth even for the ``nominal`` and ``raw`` views (the recorder needs it);
             :attr:`last_rgbd` then holds the latest upright agentview RGB-D.
+        episode_log: a JSONL file that gets one line per finished episode: the simulator's account of what the
+            policy did (:meth:`outcome`), from which failures are told apart (see :func:`failure_kind`).
     """
 
     def __init__(
@@ -117,6 +189,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         references: str | None = None,
         reference_count: int = 4,
         depth: bool = False,
+        episode_log: str | None = None,
         init_states: bool = True,
         hard_reset: bool = True,
         **kwargs: Any,
@@ -149,6 +222,8 @@ class ShiftedLiberoEnv(LiberoEnv):
         self._last_view: np.ndarray | None = None
         self.camera_moved_m = 0.0
         self._depth = bool(depth) or view not in ("nominal", "raw")
+        self.episode_log = episode_log
+        self._tracker: _OutcomeTracker | None = None
         self.last_rgbd: Any = None
 
     # -- the simulator --------------------------------------------------------------------------------------
@@ -264,6 +339,7 @@ class ShiftedLiberoEnv(LiberoEnv):
 
     # -- episodes -------------------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, **kwargs: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+        self._log_outcome()
         self._ensure_env()
         self._state_id = self.init_state_id % len(self._init_states) if self._init_states is not None else 0
         needs_references = self.view == "r2c-ref" or self._condition_name.endswith("-est")
@@ -284,12 +360,38 @@ class ShiftedLiberoEnv(LiberoEnv):
             self._started = False
             observation = self._format_raw_obs(raw)
         info.update(self._episode_info())
+        self._tracker = _OutcomeTracker(self._env.env, seed)
         return observation, info
 
     def step(self, action: np.ndarray) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
         observation, reward, terminated, truncated, info = super().step(action)
         info.update(self._episode_info())
+        if self._tracker is not None:
+            self._tracker.update(bool(info.get("is_success")))
         return observation, reward, terminated, truncated, info
+
+    def outcome(self) -> dict[str, Any] | None:
+        """The current episode so far: task, initial state, camera move, success and what moved (JSON values)."""
+        if self._tracker is None:
+            return None
+        return {"task_id": self.task_id, "init_state": self._state_id, "shift": self.shift, "view": self.view,
+                "pose": self.pose, "camera_moved_m": round(self.camera_moved_m, 4), **self._tracker.summary(),
+                **{k: v for k, v in self.view_report().items() if k in ("pose_ok", "pose_frame")}}  # fmt: skip
+
+    def _log_outcome(self) -> None:
+        record = self.outcome()
+        self._tracker = None
+        if record is None or self.episode_log is None:
+            return
+        import json
+
+        # One short line per episode, appended in a single write: a killed run leaves whole lines behind.
+        with open(self.episode_log, "a", encoding="utf-8") as handle:
+            handle.write(json.dumps(record) + "\n")
+
+    def close(self) -> None:
+        self._log_outcome()
+        super().close()
 
     def _episode_info(self) -> dict[str, Any]:
         return {"init_state": self._state_id, "camera_moved_m": round(self.camera_moved_m, 4)}

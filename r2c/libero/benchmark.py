@@ -34,6 +34,8 @@ DEFAULT_SHIFTS = (0.0, 0.1, 0.3, 0.5, 0.7, 0.9)
 COMPARISONS = (("r2c-ref", "telea"), ("r2c-ref", "rerender"), ("r2c", "telea"), ("r2c-ref", "r2c"),
                ("telea", "raw"))  # fmt: skip
 CELLS_DIR = "cells"
+EPISODES_FILE = "episodes.jsonl"  # the env's account of every episode (objects lifted, placed; failure type)
+FAILURES = ("manipulation", "inconsistent", "no-attempt")
 
 
 @dataclass(frozen=True)
@@ -80,8 +82,8 @@ class BenchmarkConfig:
         return cells
 
 
-def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path) -> list[str]:
-    """The ``lerobot-eval`` command line of one cell."""
+def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path, episode_log: Path | None = None) -> list[str]:
+    """The ``lerobot-eval`` command line of one cell (``episode_log``: the env's per-episode JSONL)."""
     exe = Path(sys.executable).with_name("lerobot-eval")
     cmd = [
         str(exe) if exe.exists() else "lerobot-eval", f"--policy.path={config.policy}", "--policy.device=cpu",
@@ -94,6 +96,8 @@ def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path) -> list[
     ]  # fmt: skip
     if config.episode_length is not None:
         cmd.append(f"--env.episode_length={config.episode_length}")
+    if episode_log is not None:
+        cmd.append(f"--env.episode_log={episode_log}")
     return cmd
 
 
@@ -109,12 +113,17 @@ def run_cell(config: BenchmarkConfig, cell: Cell, out: Path, quiet: bool = False
            "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}  # fmt: skip
     started = time.perf_counter()
     log = out / CELLS_DIR / f".{cell.name}.log"
+    episodes = out / CELLS_DIR / f".{cell.name}.episodes.jsonl"
     log.parent.mkdir(parents=True, exist_ok=True)
+    episodes.unlink(missing_ok=True)
     with open(log, "w") as handle:
-        code = subprocess.call(eval_command(config, cell, partial), stdout=handle, stderr=subprocess.STDOUT, env=env)
+        command = eval_command(config, cell, partial, episodes)
+        code = subprocess.call(command, stdout=handle, stderr=subprocess.STDOUT, env=env)
     if code != 0 or not (partial / "eval_info.json").is_file():
         tail = log.read_text(errors="replace")[-1500:]
         raise R2CError(f"lerobot-eval failed for cell {cell.name} (exit {code}); its log ends:\n{tail}")
+    if episodes.is_file():
+        os.replace(episodes, partial / EPISODES_FILE)
     shutil.rmtree(final, ignore_errors=True)
     os.replace(partial, final)
     log.unlink(missing_ok=True)
@@ -132,8 +141,25 @@ def episode_successes(info: dict[str, Any]) -> dict[tuple[int, int], bool]:
     return out
 
 
-def summarise(infos: dict[str, dict[str, Any]], config: BenchmarkConfig) -> dict[str, Any]:
-    """The benchmark JSON from the finished cells' eval infos (keyed by cell name)."""
+def read_failures(path: Path) -> dict[str, int]:
+    """Failure types counted over a cell's ``episodes.jsonl`` (torn last lines skipped)."""
+    counts = dict.fromkeys(FAILURES, 0)
+    if not path.is_file():
+        return counts
+    for line in path.read_text().splitlines():
+        try:
+            kind = json.loads(line).get("failure")
+        except json.JSONDecodeError:
+            continue
+        if kind in counts:
+            counts[kind] += 1
+    return counts
+
+
+def summarise(
+    infos: dict[str, dict[str, Any]], config: BenchmarkConfig, failures: dict[str, dict[str, int]] | None = None
+) -> dict[str, Any]:
+    """The benchmark JSON from the finished cells' eval infos (keyed by cell name) and their failure counts."""
     episodes = {name: episode_successes(info) for name, info in infos.items()}
     success: dict[str, dict[str, float]] = {}
     interval: dict[str, dict[str, list[float]]] = {}
@@ -164,8 +190,12 @@ def summarise(infos: dict[str, dict[str, Any]], config: BenchmarkConfig) -> dict
                 tests.setdefault(f"{a}{suffix} vs {b}{suffix if b != 'raw' else ''}", {})[f"{shift:.1f}"] = {
                     **result, "n": len(common),
                 }
+    failure_table: dict[str, dict[str, dict[str, int]]] = {}
+    for name, counts in (failures or {}).items():
+        row, shift = name.split("@")
+        failure_table.setdefault(row, {})[shift] = counts
     return {"success": success, "interval95": interval, "per_task": per_task, "mcnemar": tests,
-            "cells": sorted(infos), "config": asdict(config)}  # fmt: skip
+            "failures": failure_table, "cells": sorted(infos), "config": asdict(config)}  # fmt: skip
 
 
 def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
@@ -188,6 +218,12 @@ def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
             cells = [f"{values[k]['p']:.3g} ({values[k]['a_only']}/{values[k]['b_only']})" if k in values else ""
                      for k in keys]  # fmt: skip
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    if any(sum(c.values()) for row in summary.get("failures", {}).values() for c in row.values()):
+        lines += ["", "| failures (manipulation / inconsistent / no attempt) | "
+                  + " | ".join(f"{k} m" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]  # fmt: skip
+        for row, values in summary["failures"].items():
+            cells = ["/".join(str(values[k][f]) for f in FAILURES) if k in values else "" for k in keys]
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -202,7 +238,8 @@ def run(config: BenchmarkConfig, out: Path, workers: int = 2, quiet: bool = Fals
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         infos = dict(zip([c.name for c in cells], pool.map(lambda c: run_cell(config, c, out, quiet), cells),
                          strict=True))  # fmt: skip
-    summary = summarise(infos, config)
+    failures = {c.name: read_failures(out / CELLS_DIR / c.name / EPISODES_FILE) for c in cells}
+    summary = summarise(infos, config, failures)
     atomic_write_json(out / "benchmark.json", summary)
     atomic_write_text(out / "table.md", markdown_table(summary, config))
     if not quiet:
