@@ -21,8 +21,8 @@ from r2c.cli import COMMANDS, dispatch
 from r2c.errors import R2CError
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-# The shipped models: r2c-lite and r2c-fast (the first release's image-only models), r2c-fast-mask (image-only,
-# told where the holes are) and r2c-fast-ref (reference-guided; evaluated with the set's references).
+# The shipped models: r2c-lite and r2c-fast (0.1.0's image-only models), r2c-fast-mask (image-only, told where
+# the holes are) and r2c-fast-ref (reference-guided; evaluated with the set's references), both of 0.2.0.
 SHIPPED_MODELS = tuple(
     REPO_ROOT / "export" / f"{name}.onnx"
     for name in ("r2c-lite-libero", "r2c-fast-libero", "r2c-fast-mask-libero", "r2c-fast-ref-libero")

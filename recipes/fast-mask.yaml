@@ -1,7 +1,7 @@
 # Image-only recipe with the valid mask: r2c-fast-mask (r2c-fast's layout taking the re-render and its valid
 # mask; the holes are filled in-graph by push-pull before the network, which learns corrections). The same
 # recordings as recipes/fast-ref.yaml (their references are not used); the recipe behind the shipped image-only
-# model, which was trained in three runs (each starting from the previous release's exported weights):
+# model, which was trained in three runs (each starting from the previous run's exported weights):
 #   1. 8000 steps from scratch on datasets/pairs224-a and -b (r2c build-pairs --root datasets/libero224-a
 #      --out datasets/pairs224-a --workers 2 --seed 0, and -b; ~70 min of one core):
 #        r2c train recipes/fast-mask.yaml --data.root=[datasets/pairs224-a,datasets/pairs224-b] \

@@ -8,7 +8,7 @@
 #       --init-states 0-2 --episodes 48 --frames 20 --size 224 224 --seed 11
 #   r2c libero record --out datasets/libero224-b --suites libero_goal libero_10 --tasks 0-7 \
 #       --init-states 0-2 --episodes 48 --frames 20 --size 224 224 --seed 12
-# The shipped model was trained in three runs, each starting from the previous release's exported weights:
+# The shipped model was trained in three runs, each starting from the previous run's exported weights:
 #   1. 8000 steps from scratch on `r2c build-pairs --root datasets/libero224-a --out datasets/pairs224-a --workers 2
 #      --seed 0` (and -b), without data.shading (~70 min of one core beside a second run):
 #        r2c train recipes/fast-ref.yaml --data.root=[datasets/pairs224-a,datasets/pairs224-b] \

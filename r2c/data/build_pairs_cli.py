@@ -68,7 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     deg.add_argument(
         "--keep-target-pixels", action="store_true",
         help="geometric pairs: copy the target into the surviving pixels instead of keeping the round trip's "
-        "resampled values (the first release's pairs; for ablations)",
+        "resampled values (the 0.1.0 pairs; for ablations)",
     )  # fmt: skip
     deg.add_argument(
         "--interpolation", choices=INTERPOLATIONS, default=GeometricConfig.interpolation,

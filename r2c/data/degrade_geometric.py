@@ -10,7 +10,7 @@ regions, in the pixel grid of G0. Missing pixels are black. By default the survi
 trip made of them (``keep_resampling``): nearest-pixel resampling twice, crack-closing copies of neighbours and
 the small misalignments of two reprojections, which is what the runtime's valid pixels carry too (with
 ``interpolation="bilinear"`` both passes read colours at sub-pixel positions, as ``RestorePipeline`` does). With
-``keep_resampling=False`` they are copies of G0 (the first release's pairs, kept for the ablation). With
+``keep_resampling=False`` they are copies of G0 (0.1.0's pairs, kept for the ablation). With
 ``depth_noise`` > 0 the frame's depth is first corrupted like a real RGB-D sensor's (:mod:`r2c.data.depth_noise`),
 so the pairs also show what noisy depth does to a re-render (the target stays the clean G0).
 """
@@ -40,7 +40,7 @@ class GeometricConfig:
     # Real-sensor depth (r2c.data.depth_noise) at this severity before the round trip; 0 = simulator depth.
     depth_noise: float = 0.0
     # Colour of the round trip's pixels (reproject's ``interpolation``): "bilinear" as RestorePipeline renders;
-    # "nearest" (the default, which keeps stores built before it byte-identical) as the first releases did.
+    # "nearest" (the default, which keeps stores built before it byte-identical) as 0.1.0 did.
     interpolation: str = "nearest"
     # Probability that a damaged pair's valid pixels get the brightness change the virtual camera's move implies
     # (r2c.data.view_shading); 0 = off, the stores built before it.

@@ -37,24 +37,24 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     parser.add_argument(
         "--no-visibility-check", action="store_true",
-        help="re-render with the plain z-buffer (figures before 2026-12-18) instead of dropping the pixels an "
-        "unseen surface may hide, as RestorePipeline does by default",
+        help="re-render with the plain z-buffer (the 0.1.0 behaviour) instead of dropping the pixels an unseen "
+        "surface may hide, as RestorePipeline does by default",
     )  # fmt: skip
     parser.add_argument(
         "--interpolation", choices=("bilinear", "nearest"), default="bilinear",
         help="colour of the re-rendered pixels: bilinear at each surface point's sub-pixel position in the moved "
-        "view (RestorePipeline's default) or nearest, the splat's own (figures before the third 2026-12-18 session)",
+        "view (RestorePipeline's default) or nearest, the splat's own (the 0.1.0 behaviour)",
     )  # fmt: skip
     parser.add_argument(
         "--no-shading-correction", action="store_true",
         help="give a reference-guided model the re-render as it is, without the reference's shading on its valid "
-        "pixels (RestorePipeline's default; figures before the fifth 2026-12-18 session)",
+        "pixels, which RestorePipeline applies by default (since 0.2.0)",
     )  # fmt: skip
     parser.add_argument(
         "--keep-valid-below", type=float, default=None, metavar="SHARE",
         help="an image-only restoration of a view with fewer missing pixels than this share keeps the re-render's "
         "valid pixels (default: RestorePipeline's, r2c.runtime.keep_valid.KEEP_VALID_BELOW = 0.1; 0 = the model's "
-        "output as it is, figures before the sixth 2026-12-18 session)",
+        "output as it is, the 0.1.0 behaviour)",
     )  # fmt: skip
     return parser
 

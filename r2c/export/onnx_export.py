@@ -123,7 +123,7 @@ def _provenance(raw: dict[str, Any], checkpoint: Path) -> dict[str, Any]:
                 build=_json_safe(manifest.get("build")),
             )
         stores.append(entry)
-    # One store keeps the first release's shape (a dict); several (data.root as a list) are a list.
+    # One store keeps 0.1.0's shape (a dict); several (data.root as a list) are a list.
     store: dict[str, Any] | list[dict[str, Any]] | None = stores[0] if len(stores) == 1 else stores or None
     return {
         "recipe": recipe,
@@ -194,7 +194,7 @@ class _HalfNet:
         return HalfWrapper(half).eval()
 
 
-# Graph input names per model input (the image keeps the first release's name, "input").
+# Graph input names per model input (the image keeps 0.1.0's name, "input").
 GRAPH_INPUTS = {"image": "input", "valid": "valid", "reference": "reference"}
 
 

@@ -344,7 +344,12 @@ class ShiftedLiberoEnv(LiberoEnv):
         self._state_id = self.init_state_id % len(self._init_states) if self._init_states is not None else 0
         needs_references = self.view == "r2c-ref" or self._condition_name.endswith("-est")
         references = self._references() if needs_references else []
-        observation, info = super().reset(seed=seed, **kwargs)
+        # LeRobot's reset renders the nominal camera before this one is moved: no view transform for that frame.
+        self._resetting = True
+        try:
+            observation, info = super().reset(seed=seed, **kwargs)
+        finally:
+            self._resetting = False
         T_nominal = self._camera_pose()
         T_cam = T_nominal if self.view == "nominal" or self.shift == 0 else self._place_camera(T_nominal)
         self.T_dst_src = np.linalg.inv(T_nominal) @ T_cam
@@ -407,7 +412,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         depth = self._depth_metres(np.asarray(raw_obs["agentview_depth"]))[::-1]
         view = RGBD(rgb, np.ascontiguousarray(depth), self._intrinsics(), self._camera_pose())
         self.last_rgbd = view
-        if self._condition is None:
+        if self._condition is None or getattr(self, "_resetting", False):
             return observation
         if not getattr(self, "_started", True):
             self._condition.start(view, self.T_dst_src)

@@ -22,13 +22,44 @@ from r2c.errors import R2CError
 from r2c.lerobot.layout import depth_to_metres, images_to_uint8, uint8_to_images
 from r2c.runtime.pipeline import Calibration, RestorePipeline
 from r2c.runtime.reference import load_reference
-from r2c.runtime.reproject import scale_intrinsics
+from r2c.runtime.reproject import IMPLAUSIBLE_DEPTH_M, scale_intrinsics
 
 REGISTRY_NAME = "r2c_restore"
 # Where the shifted camera's pose comes from. Only the calibration today; pose estimation
 # (r2c.runtime.estimate_pose from the live RGB-D and reference frames) will be another value here.
 POSE_SOURCES = ("calibration",)
 DEPTH_UNITS = {"m": 1.0, "mm": 1e-3}
+# A median valid depth below this (metres) after a "mm" conversion means the depth was in metres already.
+SMALLEST_PLAUSIBLE_DEPTH_M = 0.02
+# The unit is judged on a frame with at least this share of valid depth (a dropped frame says nothing).
+UNIT_CHECK_MIN_VALID = 0.1
+
+
+def check_depth_unit(depth_m: np.ndarray, unit: str, key: str) -> bool:
+    """Refuse (R2CError, one sentence) depth whose median valid value, once converted with ``unit`` to metres
+    (``depth_m``: float32 (B, H, W) metres), is implausible for a camera: above 20 m (millimetres read as metres)
+    or, for ``unit="mm"``, below 0.02 m (metres read as millimetres). Returns True when the frame had enough
+    valid depth (at least :data:`UNIT_CHECK_MIN_VALID` of it) to judge the unit, False when it had not."""
+    h, w = depth_m.shape[-2:]
+    stride = max(1, min(h, w) // 64)  # about 64x64 samples a frame: tens of microseconds
+    sample = depth_m[..., ::stride, ::stride]
+    valid = sample[np.isfinite(sample) & (sample > 0)]
+    if valid.size == 0 or valid.size < UNIT_CHECK_MIN_VALID * sample.size:
+        return False
+    median = float(np.median(valid))
+    if median > IMPLAUSIBLE_DEPTH_M:
+        hint = "check the depth camera's unit"
+        if unit == "m":
+            hint = (
+                "it looks like millimetres: set depth_unit='mm' (LeRobotDataset gives millimetres unless "
+                "depth_output_unit='m')"
+            )
+        raise R2CError(f"r2c_restore: {key} has a median depth of {median:.4g} m with depth_unit={unit!r}, "
+                       f"implausible for a camera; {hint}.")  # fmt: skip
+    if unit == "mm" and median < SMALLEST_PLAUSIBLE_DEPTH_M:
+        raise R2CError(f"r2c_restore: {key} has a median depth of {median:.4g} m with depth_unit='mm', implausible "
+                       "for a camera; it looks like metres already: set depth_unit='m'.")  # fmt: skip
+    return True
 
 
 def _calibration_of(value: Any) -> tuple[Calibration, str | dict[str, Any]]:
@@ -64,6 +95,8 @@ class R2CRestoreStep(ObservationProcessorStep):
         depth_key: the depth's key; None = ``observation.depth.<camera>`` (a LeRobot robot's depth camera is an
             ``observation.images.<name>`` key of shape (H, W, 1): name it here).
         depth_unit: ``"m"`` or ``"mm"`` (LeRobotDataset returns depth in mm unless ``depth_output_unit="m"``).
+            The first observation with enough valid depth is checked against it (:func:`check_depth_unit`): a
+            median depth beyond 20 m in metres, or under 0.02 m from millimetres, is refused with one sentence.
         src_size: [H, W] of the images K_src was calibrated at; None = the depth's size. When the image arrives at
             another size (LeRobot's async server resizes images to the policy's shape), K_src is scaled to it and
             the depth is resized to it (nearest neighbour, so no depth is invented between surfaces).
@@ -82,6 +115,7 @@ class R2CRestoreStep(ObservationProcessorStep):
     src_size: list[int] | None = None
     _pipeline: RestorePipeline = field(init=False, repr=False, compare=False)
     _base: Calibration = field(init=False, repr=False, compare=False)
+    _unit_checked: bool = field(default=False, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.pose not in POSE_SOURCES:
@@ -139,6 +173,11 @@ class R2CRestoreStep(ObservationProcessorStep):
         image = observation[key]
         rgb, batched = images_to_uint8(image, key)
         depth = depth_to_metres(observation[dkey], dkey, batched, rgb.shape[0], DEPTH_UNITS[self.depth_unit])
+        # The default unit is metres but LeRobotDataset gives millimetres: refuse a wrong unit, which reproject
+        # would only warn about and re-render as a scene a kilometre away. Judged once, on the first frames with
+        # enough valid depth, so a later dropped or saturated frame does not stop the robot.
+        if not self._unit_checked:
+            self._unit_checked = check_depth_unit(depth, self.depth_unit, dkey)
         size = rgb.shape[1:3]
         cal = self._calibration_for(size, depth.shape[1:3])
         if cal is not self._pipeline.calibration:

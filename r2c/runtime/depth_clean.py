@@ -251,7 +251,7 @@ def clean_depth(
     """Remove flying pixels, fill small holes, smooth the axial noise within surfaces (module docstring).
 
     Args:
-        depth: float (H, W) or (H, W, 1) z-depth in metres; <= 0, NaN and inf are invalid.
+        depth: float (H, W) or (H, W, 1) z-depth in metres, H, W >= 1; <= 0, NaN and inf are invalid.
         config: :class:`DepthCleanConfig` (None: the defaults).
         rgb: uint8 (H, W, 3) image aligned with the depth: guides the filling of holes at depth edges
             (None: they take the farthest neighbour).
@@ -265,6 +265,8 @@ def clean_depth(
         depth = depth[:, :, 0]
     if depth.ndim != 2 or depth.dtype.kind != "f":
         raise R2CError(f"depth must be a float (H, W) array in metres, got {depth.dtype} of shape {depth.shape}.")
+    if depth.size == 0:  # OpenCV's morphology asserts on an empty image instead of saying what is wrong
+        raise R2CError(f"depth is empty ({depth.shape[0]}x{depth.shape[1]}); a depth frame needs at least one pixel.")
     z = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
     if rgb is not None and (not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.shape != (*z.shape, 3)):
         raise R2CError(f"rgb must be a uint8 {(*z.shape, 3)} image aligned with the depth.")

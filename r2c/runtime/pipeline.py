@@ -22,7 +22,7 @@ from r2c.errors import R2CError
 from r2c.runtime.depth_clean import DepthCleanConfig, clean_depth
 from r2c.runtime.keep_valid import KEEP_VALID_BELOW, keep_valid_pixels
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
-from r2c.runtime.reproject import INTERPOLATIONS, Reprojection, reproject
+from r2c.runtime.reproject import INTERPOLATIONS, Reprojection, _check_images, _check_size, reproject
 from r2c.runtime.restorer import Restorer
 from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
 
@@ -34,6 +34,12 @@ class Calibration:
     K_src: 3x3 intrinsics of the shifted (current) camera. K_dst: 3x3 intrinsics of the training camera.
     T_dst_src: 4x4 rigid transform from shifted-camera to training-camera coordinates (metres).
     dst_size: (height, width) of the training view in pixels (what the policy was trained on).
+
+    Checked at construction (so a bad calibration file fails when loaded, not at the first robot step): finite
+    values, pinhole intrinsics (fx, fy > 0, last row [0, 0, 1]), a rigid pose (last row [0, 0, 0, 1], rotation
+    orthonormal within :data:`ROTATION_TOLERANCE` with determinant +1) and two positive integers for the size.
+    A rotation within that tolerance but not within :func:`r2c.runtime.reproject`'s stricter one (e.g. one
+    written with 4 decimals) is replaced by its nearest rotation, so the re-render accepts it.
     """
 
     K_src: np.ndarray
@@ -43,23 +49,40 @@ class Calibration:
 
     def __post_init__(self) -> None:
         for name, shape in (("K_src", (3, 3)), ("K_dst", (3, 3)), ("T_dst_src", (4, 4))):
-            value = np.asarray(getattr(self, name), dtype=np.float64)
+            try:
+                value = np.asarray(getattr(self, name), dtype=np.float64)
+            except (TypeError, ValueError) as err:
+                raise R2CError(f"calibration {name} must be a {shape[0]}x{shape[1]} matrix of numbers.") from err
             if value.shape != shape:
                 raise R2CError(f"calibration {name} must be {shape[0]}x{shape[1]}, got shape {value.shape}.")
+            # NaN/inf passed every check below and failed only inside reproject, at the first robot step.
+            if not np.all(np.isfinite(value)):
+                raise R2CError(f"calibration {name} contains NaN or infinite values.")
             object.__setattr__(self, name, value)
+        for name in ("K_src", "K_dst"):
+            k = getattr(self, name)
+            if k[0, 0] <= 0 or k[1, 1] <= 0 or k[1, 0] != 0 or not np.allclose(k[2], (0.0, 0.0, 1.0)):
+                raise R2CError(
+                    f"calibration {name} must be pinhole intrinsics [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with "
+                    "fx, fy > 0."
+                )
+        object.__setattr__(self, "T_dst_src", _rigid(self.T_dst_src))
         try:
-            h, w = (int(v) for v in self.dst_size)
-        except (TypeError, ValueError) as err:
-            raise R2CError(f"calibration dst_size must be (height, width), got {self.dst_size!r}.") from err
-        object.__setattr__(self, "dst_size", (h, w))
+            size = _check_size(self.dst_size)
+        except R2CError as err:
+            raise R2CError(f"calibration {err}") from None  # same sentence as reproject's, named as calibration
+        object.__setattr__(self, "dst_size", size)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Calibration:
         """From ``{"K_src": 3x3, "K_dst": 3x3, "T_dst_src": 4x4, "dst_size": [H, W]}`` (nested lists)."""
+        if not isinstance(data, dict):
+            raise R2CError(f"a calibration must be a JSON object with K_src, K_dst, T_dst_src and dst_size, got "
+                           f"{type(data).__name__}.")  # fmt: skip
         missing = [k for k in ("K_src", "K_dst", "T_dst_src", "dst_size") if k not in data]
         if missing:
             raise R2CError(f"calibration is missing {', '.join(missing)}.")
-        return cls(data["K_src"], data["K_dst"], data["T_dst_src"], tuple(data["dst_size"]))
+        return cls(data["K_src"], data["K_dst"], data["T_dst_src"], data["dst_size"])  # __post_init__ checks all
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Calibration:
@@ -78,6 +101,31 @@ class Calibration:
         }
 
 
+# How far a calibration's rotation may be from orthonormal (max |R R^T - I|) and still be taken as a rotation.
+ROTATION_TOLERANCE = 1e-3
+_REPROJECT_TOLERANCE = 1e-5  # what r2c.runtime.reproject accepts as it is (its _check_pose)
+
+
+def _rigid(T: np.ndarray) -> np.ndarray:
+    """float64 (4, 4) ``T`` checked as a rigid transform; a rotation off by at most ROTATION_TOLERANCE (rounded
+    decimals) is snapped to the nearest proper rotation (SVD) so that reproject accepts it at every step."""
+    if not np.allclose(T[3], (0.0, 0.0, 0.0, 1.0)):
+        raise R2CError(f"calibration T_dst_src must have the last row [0, 0, 0, 1], got {T[3].tolist()}.")
+    rot = T[:3, :3]
+    error = float(np.abs(rot @ rot.T - np.eye(3)).max())
+    if error > ROTATION_TOLERANCE or np.linalg.det(rot) <= 0:
+        raise R2CError(
+            f"calibration T_dst_src is not rigid: its rotation must be orthonormal with determinant +1 (off by "
+            f"{error:.2g}, determinant {np.linalg.det(rot):.3g})."
+        )
+    if error <= _REPROJECT_TOLERANCE:
+        return T  # unchanged: a saved calibration round-trips exactly
+    u, _, vt = np.linalg.svd(rot)
+    out = T.copy()
+    out[:3, :3] = u @ vt
+    return out
+
+
 @dataclass(frozen=True)
 class StepResult:
     """One restored view.
@@ -91,7 +139,9 @@ class StepResult:
     image: np.ndarray
     latency_ms: dict[str, float] = field(default_factory=dict)
     reprojection: Reprojection | None = None
-    reference_agreement: float | None = None  # the reference's agreement with the re-render (None: none given)
+    # the reference's agreement with the re-render (None: none given; 0.0 also when the re-render had no
+    # comparable area, e.g. an all-invalid depth frame: then no reference is used)
+    reference_agreement: float | None = None
     reference_used: bool = False  # False when there was none or it did not fit the view (see usable_reference)
     fallback_used: bool = False  # True when the pipeline's image-only fallback model restored this view
 
@@ -241,14 +291,21 @@ class RestorePipeline:
         """Restore one observation of the shifted camera.
 
         Args:
-            rgb: uint8 (H, W, 3) RGB of the shifted camera.
-            depth: float (H, W) z-depth in metres aligned with ``rgb`` (<= 0, NaN, inf = no measurement).
+            rgb: uint8 (H, W, 3) RGB of the shifted camera, H, W >= 1.
+            depth: float (H, W) or (H, W, 1) z-depth in metres aligned with ``rgb`` (<= 0, NaN, inf = no
+                measurement). An all-invalid frame (a dropped depth frame, a covered lens) is restored without
+                a reference (``reference_used`` False; the fallback model restores it when there is one).
             return_intermediate: also return the re-render (image, valid mask, depth).
 
         Returns:
             :class:`StepResult` with the uint8 (H', W', 3) restored view and the stage latencies in ms.
+
+        Raises:
+            R2CError: on an empty frame or a wrong dtype or shape (one sentence naming it).
         """
         t0 = time.perf_counter()
+        # Check first: an empty frame reached OpenCV raw in the depth cleaning (an assertion, not a sentence).
+        rgb, depth = _check_images(rgb, depth)
         if self.depth_cleaning is not None:
             depth = clean_depth(depth, self.depth_cleaning, rgb)
         tc = time.perf_counter()

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -121,7 +122,22 @@ def _check_rgb(image: object, what: str) -> np.ndarray:
     if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
         desc = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
         raise R2CError(f"{what} must be a uint8 (H, W, 3) RGB image, got {desc}.")
+    if image.shape[0] < 1 or image.shape[1] < 1:  # OpenCV would assert in cvtColor instead of saying so
+        raise R2CError(f"{what} is empty ({image.shape[0]}x{image.shape[1]}); it needs at least one pixel.")
     return np.ascontiguousarray(image)
+
+
+def _check_fits(k: np.ndarray, size: tuple[int, ...], k_name: str, what: str) -> None:
+    """Refuse intrinsics ``k`` (3, 3) whose principal point lies outside the middle half of the image of ``size``
+    (H, W) they belong to: they were calibrated at another image size, and the estimate would fail later with a
+    misleading reason (too few matches, low agreement). Real cameras put it within a few % of the centre."""
+    h, w = int(size[0]), int(size[1])
+    cx, cy = float(k[0, 2]), float(k[1, 2])
+    if abs(cx - (w - 1) / 2) > w / 4 or abs(cy - (h - 1) / 2) > h / 4:
+        raise R2CError(
+            f"{what} is {h}x{w} but {k_name} has its principal point at ({cx:g}, {cy:g}), far from that image's "
+            f"centre: give {k_name} for images of {h}x{w} (r2c.runtime.reproject.scale_intrinsics rescales it)."
+        )
 
 
 def _check_k(k: object, what: str) -> np.ndarray:
@@ -360,6 +376,7 @@ class PoseEstimator:
             raise R2CError("all reference frames must have the same size (the training view's).")
         self.config = config or PoseConfig()
         self.K_dst = _check_k(K_dst, "K_dst")
+        _check_fits(self.K_dst, refs[0].shape, "K_dst", "the reference")
         self.references = refs
         self.size = refs[0].shape[:2]
         self.greys = [_grey(r) for r in refs]
@@ -519,6 +536,14 @@ class PoseEstimator:
             raise R2CError("depth must be a float (H, W) array in metres aligned with rgb.")
         depth = np.ascontiguousarray(depth.reshape(rgb.shape[:2]), np.float32)
         K_src = _check_k(K_src, "K_src")
+        # A wrong pairing of intrinsics and image size used to end as "too few consistent feature matches".
+        _check_fits(K_src, rgb.shape, "K_src", "rgb")
+        if rgb.shape[:2] != self.size and np.array_equal(K_src, self.K_dst):
+            raise R2CError(
+                f"rgb is {rgb.shape[0]}x{rgb.shape[1]} and the references {self.size[0]}x{self.size[1]} but K_src "
+                "and K_dst are the same matrix: one of them belongs to images of another size (scale it with "
+                "r2c.runtime.reproject.scale_intrinsics, or resize the images)."
+            )
         cfg = self.config
         feats = self._extract(_grey(rgb))
         xyz, keep = _lift(feats.points, depth, K_src)
@@ -561,6 +586,10 @@ class PoseEstimator:
 
 
 _ESTIMATORS: OrderedDict[bytes, PoseEstimator] = OrderedDict()
+_ESTIMATORS_SIZE = 4
+# estimate_pose may run in several threads at once (as reproject and resample can): without the lock, one thread's
+# eviction between another's get and move_to_end raised KeyError. Estimators are built outside it (SIFT: ms).
+_ESTIMATORS_LOCK = threading.Lock()
 
 
 def estimate_pose(
@@ -574,12 +603,17 @@ def estimate_pose(
     """The moved camera's pose ``T_dst_src`` from its RGB-D and nominal-view reference frames.
 
     Args:
-        rgb: uint8 (H, W, 3) RGB of the moved camera.
+        rgb: uint8 (H, W, 3) RGB of the moved camera, H, W >= 1.
         depth: float (H, W) z-depth in metres aligned with ``rgb`` (<= 0, NaN, inf = no measurement).
-        K_src: (3, 3) intrinsics of the moved camera.
-        references: uint8 (H', W', 3) frames of the training camera (a list; or one image).
-        K_dst: (3, 3) intrinsics of the training camera.
+        K_src: (3, 3) intrinsics of the moved camera, for images of H x W.
+        references: uint8 (H', W', 3) frames of the training camera (a list; or one image), all one size; H', W'
+            may differ from H, W when ``K_dst`` is the training camera's intrinsics at H' x W'.
+        K_dst: (3, 3) intrinsics of the training camera, for images of H' x W'.
         config: :class:`PoseConfig` (None = defaults).
+
+    Raises:
+        R2CError: on an empty image, a wrong dtype or shape, or intrinsics that do not fit their image's size
+        (principal point outside the middle half of the image, or one matrix for two image sizes).
 
     Returns:
         :class:`PoseEstimate`; use ``T_dst_src`` only when ``ok`` is True. Reference features are cached across
@@ -593,14 +627,17 @@ def estimate_pose(
     h.update(np.asarray(K_dst, np.float64).tobytes())
     h.update(repr(config).encode())
     key = h.digest()
-    est = _ESTIMATORS.get(key)
+    with _ESTIMATORS_LOCK:
+        est = _ESTIMATORS.get(key)
+        if est is not None:
+            _ESTIMATORS.move_to_end(key)
     if est is None:
-        est = PoseEstimator(references, K_dst, config)
-        _ESTIMATORS[key] = est
-        while len(_ESTIMATORS) > 4:
-            _ESTIMATORS.popitem(last=False)
-    else:
-        _ESTIMATORS.move_to_end(key)
+        built = PoseEstimator(references, K_dst, config)
+        with _ESTIMATORS_LOCK:
+            est = _ESTIMATORS.setdefault(key, built)  # another thread may have built the same one meanwhile
+            _ESTIMATORS.move_to_end(key)
+            while len(_ESTIMATORS) > _ESTIMATORS_SIZE:
+                _ESTIMATORS.popitem(last=False)
     return est.estimate(rgb, depth, K_src)
 
 

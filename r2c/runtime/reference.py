@@ -48,7 +48,8 @@ MIN_CELL_VALID = 0.5
 @dataclass(frozen=True)
 class ReferenceChoice:
     """The picked candidate: ``index`` into the candidates, its ``score`` in [0, 1] and every candidate's score
-    (``scores``, in candidate order). Ties go to the lowest index."""
+    (``scores``, in candidate order). Ties go to the lowest index. Against a re-render with no comparable area
+    (:attr:`ReferenceScorer.comparable` False) every score is 0.0 and ``index`` is 0: nothing is known to fit."""
 
     index: int
     score: float
@@ -89,10 +90,18 @@ class ReferenceScorer:
         rerender: uint8 (H, W, 3) RGB re-render in the training camera (holes may be black).
         valid: bool (H, W), True where the re-render has a pixel (``Reprojection.valid``); None = all valid.
         threshold: colour agreement threshold in 8-bit levels (see :data:`AGREEMENT_THRESHOLD`).
+        allow_empty: a re-render with no grid cell at least half valid (a dropped or all-invalid depth frame)
+            is refused with an R2CError when False (default); when True it is accepted, :attr:`comparable` is
+            False and every candidate scores 0.0 (no agreement can be shown, so no gate lets a reference in).
     """
 
     def __init__(
-        self, rerender: np.ndarray, valid: np.ndarray | None = None, *, threshold: float = AGREEMENT_THRESHOLD
+        self,
+        rerender: np.ndarray,
+        valid: np.ndarray | None = None,
+        *,
+        threshold: float = AGREEMENT_THRESHOLD,
+        allow_empty: bool = False,
     ) -> None:
         rerender = _check_rgb(rerender, "rerender")
         self.size: tuple[int, int] = (rerender.shape[0], rerender.shape[1])
@@ -104,7 +113,8 @@ class ReferenceScorer:
         self._mask = mask.astype(np.float32)
         share = self._area(self._mask)
         self._cells = share >= MIN_CELL_VALID
-        if not self._cells.any():
+        self.comparable = bool(self._cells.any())  # False: nothing of the view to compare (all-invalid depth)
+        if not self.comparable and not allow_empty:
             raise R2CError(
                 "the re-render has too few valid pixels to compare with a reference (no region is at least half "
                 "valid)."
@@ -129,7 +139,10 @@ class ReferenceScorer:
         return self._area(masked) / self._share
 
     def score_reduced(self, reduced: np.ndarray) -> float:
-        """Agreement in [0, 1] of a candidate already passed through :meth:`reduce`."""
+        """Agreement in [0, 1] of a candidate already passed through :meth:`reduce` (0.0 when the view has no
+        comparable area, see ``allow_empty``)."""
+        if not self.comparable:
+            return 0.0
         return _agreement(self._view, reduced, self._cells, self.threshold)
 
     def score(self, candidate: np.ndarray) -> float:
@@ -161,6 +174,10 @@ def reference_agreement(
         The share of valid grid cells (:data:`GRID` cells on the longer side, each the mean of its valid pixels)
         whose largest per-channel difference is below ``threshold``. A frame of the same workspace in which 15 %
         of the view moved still scores about 0.85; another scene scores far lower.
+
+    Raises:
+        R2CError: on a re-render with no grid cell at least half valid (:func:`usable_reference` and
+        :func:`pick_reference` take such a view and score it 0.0).
     """
     return ReferenceScorer(rerender, valid, threshold=threshold).score(candidate)
 
@@ -180,11 +197,15 @@ def usable_reference(
 ) -> tuple[np.ndarray | None, float | None]:
     """``(reference or None, its agreement)``: the reference when it agrees with the re-render's valid pixels at
     least ``min_agreement`` (:func:`reference_agreement`), else None, so a model never copies a wrong scene into
-    the holes. ``reference`` None gives ``(None, None)``."""
+    the holes. ``reference`` None gives ``(None, None)``; a re-render with no comparable area (a dropped or
+    all-invalid depth frame) gives ``(None, 0.0)``: no reference for that step, and no exception."""
     if reference is None:
         return None, None
-    score = reference_agreement(rerender, valid, reference)
-    return (reference if score >= min_agreement else None), score
+    # allow_empty: a robot step whose depth frame dropped out must still restore, without a reference (even
+    # with min_agreement 0: nothing of the view was compared, so nothing shows that the reference fits).
+    scorer = ReferenceScorer(rerender, valid, allow_empty=True)
+    score = scorer.score(reference)  # still checks the reference's dtype and size
+    return (reference if scorer.comparable and score >= min_agreement else None), score
 
 
 def _agreement(view: np.ndarray, reduced: np.ndarray, cells: np.ndarray, threshold: float) -> float:
@@ -210,9 +231,14 @@ def pick_reference(
     """The candidate that agrees best with the re-render (:func:`reference_agreement`).
 
     ``candidates``: uint8 (H, W, 3) frames at the re-render's size; any iterable (a generator is consumed once
-    and never held in memory as a whole).
+    and never held in memory as a whole). ``rerender``: uint8 (H, W, 3); ``valid``: bool (H, W) or None.
+
+    A re-render with no comparable area (no grid cell at least half valid: a dropped or all-invalid depth frame)
+    is not an error: every candidate is still checked and scores 0.0, and the choice is index 0 with score 0.0,
+    which no agreement gate (:data:`MIN_REFERENCE_AGREEMENT`) accepts.
     """
-    return ReferenceScorer(rerender, valid, threshold=threshold).pick(candidates)
+    # allow_empty: such a frame happens on a robot; the caller learns "nothing fits" from the score, not a crash.
+    return ReferenceScorer(rerender, valid, threshold=threshold, allow_empty=True).pick(candidates)
 
 
 def pick_typical(candidates: Iterable[np.ndarray], *, threshold: float = AGREEMENT_THRESHOLD) -> ReferenceChoice:
