@@ -152,3 +152,50 @@ def test_lerobot_eval_runs_a_libero_policy_under_a_moved_camera_with_r2c(tmp_pat
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 1
     assert 0.0 <= info["overall"]["pc_success"] <= 100.0
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_pick_place_recording_holds_lerobots_libero_features(tmp_path: Path) -> None:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    out = tmp_path / "demos"
+    run = subprocess.run(
+        [str(Path(sys.executable).with_name("r2c")), "libero", "pick-place", "--out", str(out), "--tasks", "3",
+         "--init-states", "25", "--size", "64", "64", "--quiet"],
+        capture_output=True, text=True, env=_lerobot_eval_env(), cwd=ROOT, timeout=900,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
+    provenance = json.loads((out / "meta" / "r2c_recording.json").read_text())
+    assert provenance["expert_success"] == {"3": 1.0}
+    ds = LeRobotDataset("local/demos", root=out, video_backend="pyav")
+    assert ds.num_episodes == 1
+    item = ds[0]
+    assert tuple(item["observation.images.image"].shape) == (3, 64, 64)
+    assert tuple(item["observation.images.image2"].shape) == (3, 64, 64)
+    assert tuple(item["observation.state"].shape) == (8,) and tuple(item["action"].shape) == (7,)
+    assert float(item["action"].abs().max()) <= 1.0
+    assert item["task"] == "pick up the bbq sauce and place it in the basket"
+    # LeRobot's layout is the render rotated 180 degrees; r2c's upright copy is its horizontal mirror.
+    image = item["observation.images.image"].numpy()
+    upright = item["observation.images.agentview"].numpy()
+    assert np.abs(image[:, :, ::-1] - upright).mean() < 0.03 < np.abs(image - upright).mean()
+    depth = item["observation.depth.agentview"].numpy()
+    assert depth.shape == (1, 64, 64) and np.nanmedian(depth) > 100  # millimetres, as LeRobot returns depth
+    # The last frame's state has the gripper closed around the object above the basket (a real transport).
+    last = ds[len(ds) - 1]
+    assert float(last["observation.state"][2]) > 0.1
+
+
+def test_pick_place_refuses_bad_input(tmp_path: Path) -> None:
+    from r2c.errors import R2CError
+    from r2c.libero.pick_place_demos import _validate, build_parser
+
+    parse = build_parser().parse_args
+    with pytest.raises(R2CError, match="out of range"):
+        _validate(parse(["--out", str(tmp_path / "a"), "--init-states", "45-55"]))
+    with pytest.raises(R2CError, match="held out"):
+        _validate(parse(["--out", str(tmp_path / "a"), "--suite", "libero_90"]))
+    (tmp_path / "b").mkdir()
+    with pytest.raises(R2CError, match="already exists"):
+        _validate(parse(["--out", str(tmp_path / "b")]))

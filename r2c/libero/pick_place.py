@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.libero.expert import _min_jerk
 from r2c.libero.motion import osc_action
 
 GRIPPER_OPEN = -1.0
@@ -61,11 +62,6 @@ class PickPlaceConfig:
     release_s: float = 0.6
     lead_steps: int = 2
     jitter: float = 0.01
-
-
-def _min_jerk(s: float) -> float:
-    s = min(max(s, 0.0), 1.0)
-    return 10 * s**3 - 15 * s**4 + 6 * s**5
 
 
 @dataclass

@@ -30,9 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_json
 from r2c.errors import R2CError
-from r2c.libero.record import DEPTH_KEY, K_KEY, K_NAMES, POSE_KEY, POSE_NAMES, PROVENANCE_FILE, RGB_KEY
+from r2c.libero.record import DEPTH_KEY, K_KEY, K_NAMES, POSE_KEY, POSE_NAMES, RGB_KEY, publish_recording
 from r2c.libero.selection import check_size, new_output_dir, parse_index_list
 
 # LeRobot's LIBERO feature keys (what `lerobot-eval --env.type=libero` gives a policy).
@@ -202,12 +201,7 @@ def record(config: PickPlaceDemoConfig, argv: Sequence[str] = (), quiet: bool = 
             "size": [config.height, config.width], "fps": 20, "expert_success": per_task, "episodes": episodes,
             "conventions": CONVENTIONS, "seconds": round(time.perf_counter() - started, 1),
         }  # fmt: skip
-        atomic_write_json(tmp / PROVENANCE_FILE, provenance)
-        with contextlib.suppress(OSError):
-            for staging in sorted((tmp / "images").glob("*")):
-                staging.rmdir()
-            (tmp / "images").rmdir()
-        os.replace(tmp, config.out)
+        publish_recording(tmp, config.out, provenance)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -188,6 +188,16 @@ EpisodeFn = Callable[[LiberoScene, EpisodePlan, int, int, Callable[[dict[str, An
 """(scene, plan, frames, steps_per_frame, add_frame, progress) -> extra facts about the episode for the provenance."""
 
 
+def publish_recording(tmp: Path, out: Path, provenance: dict[str, Any]) -> None:
+    """Finish a finalized LeRobot dataset written in ``tmp``: its provenance file, then the rename to ``out``."""
+    atomic_write_json(tmp / PROVENANCE_FILE, provenance)
+    with contextlib.suppress(OSError):  # lerobot's image staging folders are empty once videos are encoded
+        for staging in sorted((tmp / "images").glob("*")):
+            staging.rmdir()
+        (tmp / "images").rmdir()
+    os.replace(tmp, out)
+
+
 def record(
     config: RecordConfig,
     argv: Sequence[str] = (),
@@ -257,12 +267,7 @@ def record(
             "conventions": CONVENTIONS,
             **(extra_provenance or {}),
         }
-        atomic_write_json(tmp / PROVENANCE_FILE, provenance)
-        with contextlib.suppress(OSError):  # lerobot's image staging folders are empty once videos are encoded
-            for staging in sorted((tmp / "images").glob("*")):
-                staging.rmdir()
-            (tmp / "images").rmdir()
-        os.replace(tmp, config.out)
+        publish_recording(tmp, config.out, provenance)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
