@@ -89,6 +89,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except R2CError as err:
         print(f"r2c: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:
+        # The safety net for a write no command answered itself: a full or read-only disk is the user's to fix,
+        # so one sentence naming the file, not a traceback. Any other OSError may be a bug: it stays loud.
+        from r2c.atomic import WRITE_ERRNOS, write_error
+
+        if err.errno not in WRITE_ERRNOS:
+            raise
+        print(f"r2c: error: {write_error(err.filename, err)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("r2c: interrupted", file=sys.stderr)
         return 130

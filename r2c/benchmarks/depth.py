@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.data.depth_noise import noisy_depth
 from r2c.errors import R2CError
 from r2c.evaluation.evaluate import displacement_bin, telea
@@ -132,6 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     if not 0.0 <= args.severity <= 1.0:
         raise R2CError(f"--severity must be in [0, 1], got {args.severity}.")
     shiftset = ShiftSet(args.shiftset, family=args.family)

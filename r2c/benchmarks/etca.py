@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_bytes, atomic_write_json
+from r2c.atomic import atomic_write_bytes, atomic_write_json, check_output_file
 from r2c.benchmarks.arm_sim import (
     ArmConfig,
     FixedLatency,
@@ -384,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
+    check_output_file(args.plot, "--plot")
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
     if bad or not methods:

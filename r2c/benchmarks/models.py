@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.errors import R2CError
 from r2c.model import PRESETS, build_nafnet
 
@@ -71,6 +71,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     check_presets(args.presets)
     if args.size < 16 or args.runs < 1:
         raise R2CError("--size must be at least 16 and --runs at least 1.")

@@ -20,7 +20,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.data.build_pairs import BuildConfig, build_pairs, cpu_count
 from r2c.data.build_pairs_cli import DEFAULT_ROOT
 from r2c.data.build_runner import single_threaded
@@ -77,6 +77,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--repeat", type=int, default=3, help="runs per figure; the best is kept (3)")
     parser.add_argument("--json", type=Path, help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     root = args.root if (args.root or args.repo_id) else DEFAULT_ROOT
     size = (int(args.size[0]), int(args.size[1])) if args.size else None
     repeat = max(1, args.repeat)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.benchmarks.reproject import POSES, synthetic_scene
 from r2c.errors import R2CError
 
@@ -73,6 +73,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--threads", type=int, default=2, help="ONNX Runtime intra-op threads (default 2)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     if args.size < 8 or args.repeats < 1 or args.threads < 1:
         raise R2CError("--size must be >= 8 and --repeats, --threads positive.")
     if args.onnx is not None:

@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.errors import R2CError
 from r2c.evaluation.shiftset import ShiftSet
 from r2c.runtime.pose import PoseConfig, PoseEstimator, pose_error
@@ -157,6 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     shiftset = ShiftSet(args.shiftset, family=args.family)
     if not shiftset.has_references:
         raise R2CError(f"{args.shiftset} holds no reference frames; make it with r2c libero shifts --references 2.")

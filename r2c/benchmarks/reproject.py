@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.runtime.reproject import Reprojection, reproject
 
 # ----------------------------------------------------------------------------------------------- scenes
@@ -219,6 +219,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--max-gap", type=int, default=2, help="crack closing reach (default %(default)s)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     results = run(args.sizes, args.repeats, args.max_gap)
     print(f"{'size':>8} {'pose':>7} | {'splat only: numpy':>17} {'r2c':>7} {'x':>5} | {'crack closing: numpy':>20} "
           f"{'r2c':>7} {'x':>5} | {'holes 1px':>9} {'holes':>6} {'agree':>7}")

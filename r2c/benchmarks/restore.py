@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.benchmarks.reproject import time_ms
 from r2c.errors import R2CError
 
@@ -80,6 +80,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--onnx", type=Path, help="time this exported model (ORT only) instead of the presets")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     if args.threads < 1 or args.repeats < 1:
         raise R2CError("--threads and --repeats must be positive.")
     results: dict[str, Any] = {"threads": args.threads, "models": {}}

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.benchmarks.models import check_presets
 from r2c.errors import R2CError
 from r2c.losses import R2CLoss
@@ -146,6 +146,7 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     check_presets(args.presets)
     if args.crop < 16 or args.batch < 1 or args.steps < 1 or args.warmup < 0 or args.repeats < 1:
         raise R2CError("--crop must be >= 16, --batch, --steps and --repeats >= 1 and --warmup >= 0.")

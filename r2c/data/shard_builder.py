@@ -222,10 +222,10 @@ def build_shard(task: ShardTask, progress: Callable[[int], None] | None = None) 
             if pending >= 4:
                 report(pending)
                 pending = 0
+        rows = writer.close()  # in the try: a shard whose index cannot be written (full disk) is removed too
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise
-    rows = writer.close()
     report(pending)
     return {
         "name": task.shard,

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from r2c.atomic import check_output_folder, replaced_folder
+from r2c.atomic import check_output_folder, replaced_folder, writing
 from r2c.errors import R2CError
 
 if TYPE_CHECKING:
@@ -80,7 +80,8 @@ def _check_out(out: Path) -> None:
 
     check_output_folder(out)
     if out.is_dir():
-        foreign = sorted(p.name for p in out.iterdir() if p.name not in RESULT_NAMES and not p.name.startswith("."))
+        # Hidden entries count too (a .git/ of the user's): the swap would delete them with the old results.
+        foreign = sorted(p.name for p in out.iterdir() if p.name not in RESULT_NAMES)
         if foreign:
             raise R2CError(
                 f"--out {out} holds files that are not eval results ({', '.join(foreign[:3])}); the results "
@@ -112,7 +113,8 @@ def main(argv: Sequence[str]) -> int:
             raise R2CError("--fallback-model must be an image-only model beside a reference-guided --model.")
     # Written into a fresh sibling folder that replaces --out only when everything is written: a failed run
     # leaves the previous results whole, never a mix of two runs.
-    with replaced_folder(out) as staging:
+    # A full or read-only disk is one sentence naming --out (not the staging folder the system error names).
+    with writing(out), replaced_folder(out) as staging:
         rows = evaluate(shiftset, restorer, staging, grids_per_group=args.grids, fallback=fallback,
                         visibility_check=not args.no_visibility_check, interpolation=args.interpolation,
                         shading=None if args.no_shading_correction else DEFAULT_SHADING,

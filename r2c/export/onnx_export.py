@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from r2c.atomic import atomic_write_bytes
+from r2c.atomic import atomic_write_bytes, check_output_file
 from r2c.errors import R2CError
 
 FP32_TOLERANCE = 1e-3
@@ -491,6 +491,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
     static = None if args.static_size is None else tuple(args.static_size)
+    _check_args(args.out, args.opset, static)
+    check_output_file(args.out)  # a read-only or full disk is one sentence before the export, not after it
     report = export_onnx(args.checkpoint, args.out, opset=args.opset, fp16=args.fp16, static_size=static)
     for size, err in report.errors.items():
         print(f"fp32 check {size}: max abs error ORT vs PyTorch {err:.3g} (tolerance {FP32_TOLERANCE:g})")

@@ -4,7 +4,8 @@ Copies the ``pretrained_model`` folder that ``lerobot-train`` writes (config, pr
 normalisation statistics) and stores the weights in half precision (``from_pretrained`` loads them into the
 float32 model). Optionally adds ``references/``: a few training-camera frames of the demonstration dataset, which
 the rollout's reference-guided restorer and pose estimator need. The copy is written next to the destination
-and renamed into place, so an interrupted export leaves nothing half-written.
+and swapped into place (r2c.atomic.replaced_folder), so an interrupted export leaves nothing half-written; a
+destination that holds anything but an earlier export is refused, since the export replaces it whole.
 """
 
 from __future__ import annotations
@@ -19,10 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from r2c.atomic import default_mode
+from r2c.atomic import check_output_folder, default_mode, replaced_folder, writing
 from r2c.errors import R2CError
 
 REQUIRED = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
+SHIPPED = ("config.json", "model.safetensors")  # what marks a folder as an earlier export, safe to replace
 
 
 def find_pretrained(path: Path) -> Path:
@@ -35,21 +37,33 @@ def find_pretrained(path: Path) -> Path:
 
 def half_precision(src: Path, dst: Path) -> tuple[int, int]:
     """Write ``src`` safetensors to ``dst`` with floating tensors in float16; returns (parameters, bytes)."""
-    from safetensors.torch import load_file, save_file
+    from safetensors.torch import load_file, save
 
     tensors = load_file(str(src))
     out = {k: (v.half() if v.is_floating_point() else v).contiguous() for k, v in tensors.items()}
-    save_file(out, str(dst), metadata={"format": "pt", "r2c": "float16 copy of the trained float32 weights"})
+    data = save(out, metadata={"format": "pt", "r2c": "float16 copy of the trained float32 weights"})
+    dst.write_bytes(data)  # not save_file: its full-disk error is a SafetensorError, not the OSError it is
     return sum(v.numel() for v in out.values()), dst.stat().st_size
 
 
+def check_destination(dst: Path) -> None:
+    """Refuse a ``dst`` the export would wrongly replace: anything but a new or empty folder or an earlier export
+    (config.json and model.safetensors), since the export replaces the whole folder and everything in it."""
+    check_output_folder(dst, "DIR")
+    if dst.is_dir() and any(dst.iterdir()) and not all((dst / name).is_file() for name in SHIPPED):
+        names = sorted(p.name for p in dst.iterdir())
+        raise R2CError(
+            f"{dst} is not an earlier policy export (no {' and '.join(SHIPPED)}) and holds "
+            f"{', '.join(names[:3])}{', ...' if len(names) > 3 else ''}; the export replaces the whole folder, so "
+            "choose a new or empty folder."
+        )
+
+
 def export_policy(src: Path, dst: Path, references: Path | None = None, count: int = 16) -> Path:
-    """Export the policy under ``src`` to the folder ``dst`` (replaced as a whole)."""
+    """Export the policy under ``src`` to the folder ``dst`` (replaced as a whole; see check_destination)."""
     pretrained = find_pretrained(src)
-    tmp = dst.parent / f".{dst.name}.partial-{os.getpid()}"
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    try:
+    check_destination(dst)
+    with writing(dst), replaced_folder(dst) as tmp:
         for item in pretrained.iterdir():
             if item.name not in ("model.safetensors", "train_config.json") and item.is_file():
                 shutil.copy2(item, tmp / item.name)
@@ -68,19 +82,14 @@ def export_policy(src: Path, dst: Path, references: Path | None = None, count: i
             frames = load_references(references, (int(shape[1]), int(shape[2])), count)
             (tmp / "references").mkdir()
             for i, frame in enumerate(frames):
-                cv2.imwrite(str(tmp / "references" / f"{i:03d}.png"), np.ascontiguousarray(frame[:, :, ::-1]))
+                ok, png = cv2.imencode(".png", np.ascontiguousarray(frame[:, :, ::-1]))
+                if not ok:  # pragma: no cover
+                    raise R2CError(f"OpenCV could not encode reference frame {i} for {dst}.")
+                # Not cv2.imwrite: it answers a full disk with False, which would ship a folder without frames.
+                (tmp / "references" / f"{i:03d}.png").write_bytes(png.tobytes())
         # LeRobot and safetensors write 0600 files; the export follows the umask like every r2c output.
         for path in tmp.rglob("*"):
             os.chmod(path, default_mode(folder=path.is_dir()))
-        os.chmod(tmp, default_mode(folder=True))
-        old = dst.parent / f".{dst.name}.old-{os.getpid()}"
-        if dst.exists():
-            os.replace(dst, old)
-        os.replace(tmp, dst)
-        shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     print(f"exported {params / 1e6:.2f} M parameters ({size / 1e6:.1f} MB, float16) -> {dst}")
     return dst
 
@@ -92,7 +101,8 @@ def main(argv: Sequence[str]) -> int:
         "optionally with training-camera reference frames.",
     )
     parser.add_argument("src", type=Path, help="training output folder, or its pretrained_model folder")
-    parser.add_argument("dst", type=Path, help="folder to write (replaced), e.g. export/policy-libero")
+    parser.add_argument("dst", type=Path, help="folder to write (new, empty or an earlier export, which is replaced), "
+                        "e.g. export/policy-libero")
     parser.add_argument("--references", type=Path, default=None, help="LeRobot dataset to take reference frames from")
     parser.add_argument("--count", type=int, default=16, help="reference frames to keep (default %(default)s)")
     args = parser.parse_args(list(argv))

@@ -9,6 +9,7 @@ board, metres. numpy + OpenCV (``cv2.aruco``) only; matplotlib only for the PDF.
 
 from __future__ import annotations
 
+import io
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from r2c.atomic import atomic_write_bytes
 from r2c.errors import R2CError
 from r2c.runtime.pose import PoseEstimate, _check_k, _pose_matrix
 
@@ -79,7 +81,7 @@ def write_board(
         # pHYs chunk: pixels per metre, so image viewers and printers know the physical size.
         png = bytearray(data.tobytes())
         _insert_phys(png, round(dpi / 0.0254))
-        path.write_bytes(bytes(png))
+        atomic_write_bytes(path, bytes(png))  # a full disk must not leave a truncated board behind
     elif suffix == ".pdf":
         import matplotlib
 
@@ -91,8 +93,10 @@ def write_board(
         ax = fig.add_axes((0, 0, 1, 1))
         ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
         ax.set_axis_off()
-        fig.savefig(path, dpi=dpi)
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="pdf", dpi=dpi)
         plt.close(fig)
+        atomic_write_bytes(path, buffer.getvalue())
     else:
         raise R2CError(f"the board file must end in .png or .pdf, got {path.name}.")
     return path

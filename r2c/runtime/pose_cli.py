@@ -10,7 +10,7 @@ from pathlib import Path
 
 import cv2
 
-from r2c.atomic import atomic_write_json
+from r2c.atomic import atomic_write_json, check_output_file
 from r2c.errors import R2CError
 from r2c.runtime.charuco import CharucoSpec, estimate_pose_charuco, write_board
 
@@ -49,6 +49,8 @@ def main(argv: Sequence[str]) -> int:
     _board_options(ch)
     args = parser.parse_args(list(argv))
     spec = _spec(args)
+    # Before the work: a read-only or full disk is one sentence now, not a traceback after the result printed.
+    check_output_file(args.out)
     if args.command == "board":
         write_board(args.out, spec, dpi=args.dpi)
         print(f"wrote {args.out}: {spec.squares[0]}x{spec.squares[1]} squares of {args.square_mm:g} mm, "

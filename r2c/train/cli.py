@@ -30,11 +30,13 @@ from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch import Callback, Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
+from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities import rank_zero_info
 
+from r2c.atomic import WRITE_ERRNOS, atomic_write_text, write_error
 from r2c.data.datamodule import R2CDataModule
 from r2c.errors import R2CError
-from r2c.train.last_checkpoint import SaveLastCheckpoint, check_resumable, save_checkpoint
+from r2c.train.last_checkpoint import AtomicCheckpointIO, SaveLastCheckpoint, check_resumable, save_checkpoint
 from r2c.train.module import VAL_GRID_FILE, VAL_METRICS_FILE, R2CModule
 
 USAGE = (
@@ -49,9 +51,9 @@ class _SaveConfig(SaveConfigCallback):
     """Write the resolved recipe to DIR/config.yaml (overwriting on resume) instead of the logger's folder."""
 
     def save_config(self, trainer: Trainer, pl_module: Any, stage: str) -> None:
-        path = Path(trainer.default_root_dir) / "config.yaml"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self.parser.save(self.config, str(path), skip_none=False, overwrite=True, multifile=False)
+        # Atomically: a resume on a full disk must not truncate the recipe of the run it resumes.
+        text = self.parser.dump(self.config, skip_none=False)
+        atomic_write_text(Path(trainer.default_root_dir) / "config.yaml", text)
 
 
 class R2CLightningCLI(LightningCLI):
@@ -116,6 +118,10 @@ class R2CLightningCLI(LightningCLI):
         # default ModelCheckpoint of its own).
         callbacks = [self._get(self.config_init, c) for c in self._parser(self.subcommand).callback_keys]
         config = {**self._get(self.config_init, "trainer", default={}), **kwargs}
+        plugins = config.get("plugins")
+        plugins = [] if plugins is None else list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
+        if not any(isinstance(p, CheckpointIO) for p in plugins):  # a recipe's own CheckpointIO wins
+            config["plugins"] = [*plugins, AtomicCheckpointIO()]
         ours = [self.checkpoint, SaveLastCheckpoint(root)]
         return self._instantiate_trainer(config, [*callbacks, *ours, *self._extra_callbacks])
 
@@ -198,15 +204,22 @@ def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[s
     # Fail before any step (and before DDP starts more processes) on a bad store or missing VGG weights.
     data.check()
     model.check_ready()
-    trainer.fit(model, datamodule=data, ckpt_path=ckpt_path)
-    if trainer.interrupted:
-        raise R2CError("training was interrupted; resume with --ckpt_path=last.")
-    # Decided from the module's own state, identical on every DDP process (a file written by rank 0 is not).
-    if model.last_val_step != trainer.global_step:
-        # The run did not end on a validation step: validate the final weights and keep them as last.ckpt.
-        trainer.validate(model, datamodule=data, verbose=False)
-        save_checkpoint(trainer, root / "last.ckpt")
-        _maybe_update_best(cli.checkpoint, trainer, model, root)
+    try:
+        trainer.fit(model, datamodule=data, ckpt_path=ckpt_path)
+        if trainer.interrupted:
+            raise R2CError("training was interrupted; resume with --ckpt_path=last.")
+        # Decided from the module's own state, identical on every DDP process (a file written by rank 0 is not).
+        if model.last_val_step != trainer.global_step:
+            # The run did not end on a validation step: validate the final weights and keep them as last.ckpt.
+            trainer.validate(model, datamodule=data, verbose=False)
+            save_checkpoint(trainer, root / "last.ckpt")
+            _maybe_update_best(cli.checkpoint, trainer, model, root)
+    except OSError as err:
+        # A full or read-only disk: one sentence naming the file, else the run folder (a logger's failed write
+        # names no file).
+        if err.errno not in WRITE_ERRNOS:
+            raise
+        raise write_error(err.filename or root, err) from err
     metrics = {"step": model.last_val_step, **(model.last_val_metrics or {})}
     if trainer.is_global_zero:
         _print_summary(root, metrics)
