@@ -60,6 +60,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    # Before a minute of building and training: inputs the later stages need must exist now.
+    if not (args.dataset / "meta" / "info.json").is_file():
+        raise R2CError(f"--dataset {args.dataset} is not a LeRobot dataset (it has no meta/info.json).")
+    from r2c.evaluation.shiftset import ShiftSet
+
+    ShiftSet(args.shifts)  # reads the manifest only: a missing or broken shift set is one sentence now
+    if args.workers < 1:
+        raise R2CError(f"--workers must be at least 1, got {args.workers}.")
     timings: dict[str, float] = {}
 
     def stage(name: str, fn: Callable[[], None]) -> None:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from r2c.atomic import atomic_write_json, check_output_file
+from r2c.errors import R2CError
 from r2c.runtime.reproject import Reprojection, reproject
 
 # ----------------------------------------------------------------------------------------------- scenes
@@ -174,6 +175,9 @@ def time_ms(fn: Callable[[], Any], repeats: int, warmup: int = 2) -> dict[str, f
     }
 
 
+MAX_SIDE = 8192  # pixels: a larger synthetic scene would only run out of memory
+
+
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(x) for x in text.lower().split("x"))
@@ -219,6 +223,12 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--max-gap", type=int, default=2, help="crack closing reach (default %(default)s)")
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
+    bad = [f"{w}x{h}" for h, w in args.sizes if not (1 <= w <= MAX_SIDE and 1 <= h <= MAX_SIDE)]
+    if bad:
+        raise R2CError(f"--sizes {bad[0]}: width and height must be 1 to {MAX_SIDE} pixels.")
+    if args.repeats < 1 or args.max_gap < 0:
+        raise R2CError(f"--repeats must be at least 1 and --max-gap at least 0, got {args.repeats} and "
+                       f"{args.max_gap}.")
     check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     results = run(args.sizes, args.repeats, args.max_gap)
     print(f"{'size':>8} {'pose':>7} | {'splat only: numpy':>17} {'r2c':>7} {'x':>5} | {'crack closing: numpy':>20} "

@@ -91,6 +91,10 @@ def _check_out(out: Path) -> None:
 
 def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
+    if args.grids < 0:
+        raise R2CError(f"--grids is a number of example grids per displacement, 0 or more, got {args.grids}.")
+    if args.threads is not None and args.threads < 1:
+        raise R2CError(f"--threads must be a positive integer, got {args.threads}.")
     if args.keep_valid_below is not None and not 0.0 <= args.keep_valid_below <= 1.0:
         raise R2CError(f"--keep-valid-below is a share of pixels in [0, 1], got {args.keep_valid_below}.")
     out = args.out or Path("outputs") / "eval" / args.shiftset.name
@@ -105,6 +109,7 @@ def main(argv: Sequence[str]) -> int:
     shiftset = ShiftSet(args.shiftset, family=args.family, displacements=args.displacements)
     if len(shiftset) == 0:
         raise _no_views(shiftset, args.shiftset, args.family, args.displacements)
+    shiftset.check_reference_sizes()  # before the work and its progress bar: one sentence on stderr
     restorer = Restorer(args.model, threads=args.threads) if args.model is not None else None
     fallback = None
     if args.fallback_model is not None:

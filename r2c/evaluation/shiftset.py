@@ -90,6 +90,18 @@ def read_depth_png(path: Path) -> np.ndarray:
     return image.astype(np.float32) / 1000.0
 
 
+def _png_shape(path: Path) -> tuple[int, int] | None:
+    """(H, W) from a PNG file's header, without decoding it; None when it is not a readable PNG."""
+    try:
+        with path.open("rb") as handle:
+            head = handle.read(24)
+    except OSError:
+        return None
+    if len(head) < 24 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        return None
+    return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+
+
 class ShiftSet:
     """A camera-shift set on disk: ``len(s)``, ``s[i]`` -> :class:`ShiftItem`, iteration in manifest order.
 
@@ -209,6 +221,9 @@ class ShiftSet:
         folder = self.root / "scenes" / meta["scene"]
         nominal_rgb, nominal_depth = self._nominal(meta["scene"])
         unrelated = self.unrelated_scene(meta["scene"])
+        references = list(self.references(meta["scene"]))
+        unrelated_reference = None if unrelated is None else self.references(unrelated)[0]
+        self._check_reference_sizes(meta, nominal_rgb, references, unrelated, unrelated_reference)
         return ShiftItem(
             scene=meta["scene"],
             item=meta["id"],
@@ -222,9 +237,51 @@ class ShiftSet:
             displacement=float(meta["displacement"]),
             family=str(meta["family"]),
             params=dict(meta.get("params", {})),
-            references=list(self.references(meta["scene"])),
-            unrelated_reference=None if unrelated is None else self.references(unrelated)[0],
+            references=references,
+            unrelated_reference=unrelated_reference,
         )
+
+    def check_reference_sizes(self) -> None:
+        """Refuse (one sentence, as reading the item would) a set whose items would meet a reference frame of
+        another size than their nominal view, before any work: reads the PNG headers only."""
+        first_item: dict[str, dict[str, Any]] = {}
+        for meta in self.items:
+            first_item.setdefault(meta["scene"], meta)
+        for scene_id, meta in first_item.items():
+            folder = self.root / "scenes" / scene_id
+            nominal = _png_shape(folder / "nominal_rgb.png")
+            if nominal is None:
+                continue  # unreadable: reading the item says so
+            partner = self.unrelated_scene(scene_id)
+            entries = [(scene_id, e) for e in self.scenes[scene_id].get("references") or []]
+            if partner is not None:
+                entries.append((partner, (self.scenes[partner].get("references") or [{}])[0]))
+            for scene, entry in entries:
+                shape = _png_shape(self.root / "scenes" / scene / str(entry.get("file")))
+                if shape is not None and shape != nominal[:2]:
+                    raise R2CError(
+                        f"shift-set item {meta['id']} (scene {scene_id}): reference scenes/{scene}/{entry.get('file')} "
+                        f"is {shape[0]}x{shape[1]} (HxW) but the nominal view is {nominal[0]}x{nominal[1]}; re-make "
+                        "the reference at the nominal camera's size."
+                    )
+
+    def _check_reference_sizes(self, meta: dict[str, Any], nominal: np.ndarray, references: list[np.ndarray],
+                               unrelated: str | None, unrelated_reference: np.ndarray | None) -> None:
+        """Refuse (one sentence naming the item, the file and both sizes) a reference frame whose size is not
+        the nominal view's: references are compared and blended pixel by pixel with the re-render."""
+        h, w = nominal.shape[:2]
+        entries = self.scenes[meta["scene"]].get("references") or []
+        found = [(meta["scene"], entry, ref) for entry, ref in zip(entries, references, strict=False)]
+        if unrelated is not None and unrelated_reference is not None:
+            first = (self.scenes[unrelated].get("references") or [{}])[0]
+            found.append((unrelated, first, unrelated_reference))
+        for scene, entry, ref in found:
+            if ref.shape[:2] != (h, w):
+                raise R2CError(
+                    f"shift-set item {meta['id']} (scene {meta['scene']}): reference scenes/{scene}/"
+                    f"{entry.get('file')} is {ref.shape[0]}x{ref.shape[1]} (HxW) but the nominal view is {h}x{w}; "
+                    "re-make the reference at the nominal camera's size."
+                )
 
     def __iter__(self) -> Iterator[ShiftItem]:
         for i in range(len(self)):

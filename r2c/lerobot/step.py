@@ -22,7 +22,7 @@ from r2c.errors import R2CError
 from r2c.lerobot.layout import depth_to_metres, images_to_uint8, uint8_to_images
 from r2c.runtime.pipeline import Calibration, RestorePipeline
 from r2c.runtime.reference import load_reference
-from r2c.runtime.reproject import IMPLAUSIBLE_DEPTH_M, scale_intrinsics
+from r2c.runtime.reproject import IMPLAUSIBLE_DEPTH_M, _check_size, scale_intrinsics
 
 REGISTRY_NAME = "r2c_restore"
 # Where the shifted camera's pose comes from. Only the calibration today; pose estimation
@@ -132,9 +132,12 @@ class R2CRestoreStep(ObservationProcessorStep):
                 "r2c_restore needs calibration= a Calibration JSON path or inline K_src/K_dst/T_dst_src/dst_size."
             )
         if self.src_size is not None:
-            if len(self.src_size) != 2 or min(int(v) for v in self.src_size) < 1:
-                raise R2CError(f"r2c_restore src_size must be [height, width], got {self.src_size!r}.")
-            self.src_size = [int(v) for v in self.src_size]
+            try:
+                self.src_size = list(_check_size(self.src_size))
+            except R2CError:
+                raise R2CError(
+                    f"r2c_restore src_size must be [height, width], two positive integers, got {self.src_size!r}."
+                ) from None
         self.model = os.fspath(self.model)
         self._base, self.calibration = _calibration_of(self.calibration)
         ref = None

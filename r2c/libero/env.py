@@ -291,9 +291,17 @@ class LiberoScene:
         return np.array(self.sim.get_state().flatten())
 
     def set_state(self, state: np.ndarray) -> None:
-        """Return to a state from :meth:`get_state` (the scene file and moved cameras stay as they are)."""
+        """Return to a state from :meth:`get_state` (the scene file and moved cameras stay as they are).
+
+        Also starts robosuite's episode clock again (its ``timestep`` and ``done``, which only ``reset`` clears):
+        replaying one episode under several conditions otherwise adds up their steps until the horizon ends the
+        episode ("executing action in terminated episode").
+        """
         with contextlib.redirect_stdout(io.StringIO()):
             self._obs = self.env.set_init_state(np.asarray(state, dtype=np.float64))
+        base = self.env.env  # LIBERO's wrapper around the robosuite environment
+        base.timestep = 0
+        base.done = False
 
     def step(self, action: np.ndarray) -> None:
         """One control step (1 / control_freq s) with a 7-D OSC_POSE action in [-1, 1] (last: gripper, +1 closes)."""

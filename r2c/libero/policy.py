@@ -21,6 +21,42 @@ IMAGE_KEY = "observation.images.agentview"
 STATE_KEY = "observation.state"
 
 
+POLICY_FILES = ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json")
+
+
+def check_saved_policy(path: str | Path) -> Path:
+    """Refuse (one sentence) a folder that is not a complete saved LeRobot policy, without loading torch: a missing
+    file, a ``config.json`` without a policy ``type``, or a ``model.safetensors`` that is not a whole safetensors
+    file (a header that does not parse, or tensors that run past the end: a truncated copy or download)."""
+    path = Path(path)
+    for name in POLICY_FILES:
+        if not (path / name).is_file():
+            raise R2CError(f"{path} is not a saved LeRobot policy: {name} is missing.")
+    try:
+        config = json.loads((path / "config.json").read_text())
+        kind = config["type"] if isinstance(config, dict) else None
+    except (OSError, ValueError, KeyError):
+        kind = None
+    if not isinstance(kind, str):
+        raise R2CError(f"{path / 'config.json'} is not a LeRobot policy config (no policy \"type\").")
+    weights = path / "model.safetensors"
+    size = weights.stat().st_size
+    try:
+        with weights.open("rb") as handle:
+            head = handle.read(8)
+            length = int.from_bytes(head, "little") if len(head) == 8 else -1
+            if not 2 <= length <= size - 8:
+                raise ValueError("header length")
+            header = json.loads(handle.read(length))
+        ends = [int(t["data_offsets"][1]) for k, t in header.items() if k != "__metadata__"]
+    except (OSError, ValueError, TypeError, KeyError, IndexError, AttributeError):
+        ends = None
+    if ends is None or 8 + length + max(ends, default=0) > size:
+        raise R2CError(f"{weights} is not a complete safetensors file ({size} bytes; truncated or damaged?): "
+                       "copy the policy again.")
+    return path
+
+
 class LeRobotPolicy:
     """``act(image, state) -> action`` around a saved LeRobot policy (CPU).
 
@@ -31,13 +67,11 @@ class LeRobotPolicy:
     """
 
     def __init__(self, path: str | Path, threads: int | None = None) -> None:
-        path = Path(path)
-        for name in ("config.json", "model.safetensors", "policy_preprocessor.json", "policy_postprocessor.json"):
-            if not (path / name).is_file():
-                raise R2CError(f"{path} is not a saved LeRobot policy: {name} is missing.")
+        path = check_saved_policy(path)
         logging.getLogger("lerobot").setLevel(logging.ERROR)
         import torch
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors
+        from safetensors import SafetensorError
 
         if threads:
             torch.set_num_threads(threads)
@@ -45,8 +79,8 @@ class LeRobotPolicy:
             kind = json.loads((path / "config.json").read_text())["type"]
             self.policy = get_policy_class(kind).from_pretrained(str(path))
             self.preprocess, self.postprocess = make_pre_post_processors(self.policy.config, pretrained_path=str(path))
-        except (OSError, ValueError, KeyError) as err:
-            raise R2CError(f"cannot load the policy in {path}: {err}") from err
+        except (OSError, ValueError, KeyError, SafetensorError) as err:
+            raise R2CError(f"cannot load the policy in {path}: {str(err).splitlines()[0][:300]}") from err
         self.policy.eval()
         self.config = self.policy.config
         missing = [k for k in (IMAGE_KEY, STATE_KEY) if k not in self.config.input_features]

@@ -166,6 +166,9 @@ def _validate(args: argparse.Namespace) -> RolloutConfig:
         raise R2CError(f"unknown execution method '{bad[0]}'; choose from: {', '.join(EXECUTION_METHODS)}.")
     if bool(args.execution) != bool(args.latency_ms) or any(not 0 <= lat <= 10000 for lat in args.latency_ms):
         raise R2CError("--execution and --latency-ms go together; latencies are 0..10000 ms.")
+    from r2c.libero.policy import check_saved_policy
+
+    check_saved_policy(args.policy)  # a missing or truncated weights file: one sentence before any output exists
     references = args.references or args.policy / "references"
     resolve_task(args.suite, args.task)
     states = tuple(parse_index_list(args.init_states, "initial state"))

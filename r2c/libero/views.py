@@ -117,15 +117,16 @@ class ViewCondition:
         if self.method == "raw":
             return
         if self.estimated:
-            self._try_pose(view)
+            self._try_pose(view, 0)
         else:
             self._use_pose(self._T_true, view)
 
-    def _try_pose(self, view: RGBD) -> None:
+    def _try_pose(self, view: RGBD, frame: int) -> None:
+        """Estimate the pose on ``view``, the episode's frame ``frame`` (0 = the first), and use it if accepted."""
         estimate = estimate_pose(view.rgb, view.depth, view.K, self.pose_references, self.K)
         if estimate.ok:
             self._use_pose(estimate.T_dst_src, view)
-            self.report.pose_frame = self._frame
+            self.report.pose_frame = frame
             rot, trans = pose_error(estimate.T_dst_src, self._T_true)
             self.report.rotation_error_deg, self.report.translation_error_m = float(rot), float(trans)
         else:
@@ -148,7 +149,7 @@ class ViewCondition:
         if self.method == "raw":
             return view.rgb
         if self._T is None and self.estimated and frame % POSE_RETRY_FRAMES == 0 and frame > 0:
-            self._try_pose(view)
+            self._try_pose(view, frame)  # the frame this view is, not self._frame (already the next one)
         if self._T is None:
             self.report.raw_frames += 1
             return view.rgb

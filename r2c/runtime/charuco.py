@@ -39,6 +39,8 @@ class CharucoSpec:
         cols, rows = (int(v) for v in self.squares)
         if cols < 2 or rows < 2:
             raise R2CError(f"a ChArUco board needs at least 2x2 squares, got {cols}x{rows}.")
+        if not (np.isfinite(self.square_m) and self.square_m > 0):
+            raise R2CError(f"the square side must be a positive number of metres, got {self.square_m}.")
         if not 0 < self.marker_m < self.square_m:
             raise R2CError(f"the marker side ({self.marker_m} m) must be positive and smaller than the square's.")
         name = self.dictionary.upper()
@@ -61,6 +63,33 @@ def board_image(spec: CharucoSpec, px_per_square: int = 100, margin_px: int = 0)
     return spec.board().generateImage(size, marginSize=margin_px, borderBits=1)
 
 
+MAX_BOARD_PIXELS = 2**28  # a board image larger than this (256 Mpx, e.g. an absurd --dpi) is refused
+
+
+def board_pixels(spec: CharucoSpec, dpi: object, margin_mm: object = 10.0) -> tuple[int, int]:
+    """(pixels a square, margin pixels) of ``spec`` printed at ``dpi``; refuses (one sentence) a DPI that is not
+    a positive integer, a negative or non-finite margin, markers too small to draw at that DPI and boards too
+    large to hold in memory, before OpenCV is asked to draw anything."""
+    board = spec.board()  # checks squares, sides and dictionary
+    if isinstance(dpi, bool) or not isinstance(dpi, (int, np.integer)) or dpi < 1:
+        raise R2CError(f"the DPI must be a positive integer, got {dpi!r}.")
+    if isinstance(margin_mm, bool) or not isinstance(margin_mm, (int, float)) or not 0 <= margin_mm < float("inf"):
+        raise R2CError(f"the margin must be a finite number of millimetres >= 0, got {margin_mm!r}.")
+    px_per_square = round(spec.square_m / 0.0254 * int(dpi))
+    margin_px = round(margin_mm / 25.4 * int(dpi))
+    bits = board.getDictionary().markerSize + 2  # the marker's cells and its one-cell black border
+    marker_px = px_per_square * spec.marker_m / spec.square_m
+    if marker_px < bits:
+        raise R2CError(f"at {dpi} DPI a {spec.marker_m * 1000:g} mm marker is {marker_px:.1f} pixels wide, fewer than "
+                       f"the {bits} its {spec.dictionary} cells need; raise the DPI or the marker size.")
+    cols, rows = (int(v) for v in spec.squares)
+    pixels = (cols * px_per_square + 2 * margin_px) * (rows * px_per_square + 2 * margin_px)
+    if pixels > MAX_BOARD_PIXELS:
+        raise R2CError(f"a {cols}x{rows} board of {spec.square_m * 1000:g} mm squares at {dpi} DPI would be "
+                       f"{pixels / 1e6:.0f} megapixels (at most {MAX_BOARD_PIXELS / 1e6:.0f}); lower the DPI.")
+    return px_per_square, margin_px
+
+
 def write_board(
     path: str | os.PathLike[str], spec: CharucoSpec = CharucoSpec(), dpi: int = 300, margin_mm: float = 10.0
 ) -> Path:
@@ -70,10 +99,11 @@ def write_board(
     and pass the measured size to the estimate if the printer scaled it.
     """
     path = Path(path)
-    px_per_square = round(spec.square_m / 0.0254 * dpi)
-    margin_px = round(margin_mm / 25.4 * dpi)
-    image = board_image(spec, px_per_square, margin_px)
     suffix = path.suffix.lower()
+    if suffix not in (".png", ".pdf"):
+        raise R2CError(f"the board file must end in .png or .pdf, got {path.name}.")
+    px_per_square, margin_px = board_pixels(spec, dpi, margin_mm)
+    image = board_image(spec, px_per_square, margin_px)
     if suffix == ".png":
         ok, data = cv2.imencode(".png", image)
         if not ok:  # pragma: no cover
@@ -97,8 +127,6 @@ def write_board(
         fig.savefig(buffer, format="pdf", dpi=dpi)
         plt.close(fig)
         atomic_write_bytes(path, buffer.getvalue())
-    else:
-        raise R2CError(f"the board file must end in .png or .pdf, got {path.name}.")
     return path
 
 

@@ -9,14 +9,48 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from r2c.atomic import atomic_write_json, check_output_file
 from r2c.errors import R2CError
-from r2c.runtime.charuco import CharucoSpec, estimate_pose_charuco, write_board
+from r2c.runtime.charuco import CharucoSpec, board_pixels, estimate_pose_charuco, write_board
+from r2c.runtime.reproject import _check_size
 
 
 def _spec(args: argparse.Namespace) -> CharucoSpec:
-    return CharucoSpec(tuple(args.squares), args.square_mm / 1000.0, args.marker_mm / 1000.0, args.dictionary)
+    """The board of the flags, checked (sides, squares, dictionary) before any image is read or drawn."""
+    for flag, value in (("--square-mm", args.square_mm), ("--marker-mm", args.marker_mm)):
+        if not (np.isfinite(value) and value > 0):
+            raise R2CError(f"{flag} must be a positive number of millimetres, got {value:g}.")
+    spec = CharucoSpec(tuple(args.squares), args.square_mm / 1000.0, args.marker_mm / 1000.0, args.dictionary)
+    spec.board()
+    return spec
+
+
+def _intrinsics(path: Path) -> tuple[list[list[float]], list[list[float]], list[int]]:
+    """(K_src, K_dst, dst_size) of an intrinsics JSON, checked: 3x3 finite pinhole matrices with fx, fy > 0 and
+    last row [0, 0, 1], and a size of two positive integers; anything else is one sentence naming the file."""
+    try:
+        cams = json.loads(path.read_text())
+        k_src, k_dst, size = cams["K_src"], cams["K_dst"], cams["dst_size"]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise R2CError(f"cannot read K_src, K_dst and dst_size from {path} ({err}).") from err
+    ks = []
+    for name, k in (("K_src", k_src), ("K_dst", k_dst)):
+        try:
+            arr = np.asarray(k, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = np.zeros(0)
+        if (arr.shape != (3, 3) or not np.all(np.isfinite(arr)) or arr[0, 0] <= 0 or arr[1, 1] <= 0
+                or arr[1, 0] != 0 or not np.allclose(arr[2], (0.0, 0.0, 1.0))):
+            raise R2CError(f"{path}: {name} must be a 3x3 pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] of "
+                           f"finite numbers with fx, fy > 0, got {k!r}.")  # fmt: skip
+        ks.append(arr.tolist())
+    try:
+        h, w = _check_size(size)
+    except R2CError:
+        raise R2CError(f"{path}: dst_size must be [height, width], two positive integers, got {size!r}.") from None
+    return ks[0], ks[1], [h, w]
 
 
 def _board_options(p: argparse.ArgumentParser) -> None:
@@ -49,6 +83,8 @@ def main(argv: Sequence[str]) -> int:
     _board_options(ch)
     args = parser.parse_args(list(argv))
     spec = _spec(args)
+    if args.command == "board":
+        board_pixels(spec, args.dpi)  # a zero, negative or absurd --dpi is one sentence, not an OpenCV error
     # Before the work: a read-only or full disk is one sentence now, not a traceback after the result printed.
     check_output_file(args.out)
     if args.command == "board":
@@ -56,16 +92,13 @@ def main(argv: Sequence[str]) -> int:
         print(f"wrote {args.out}: {spec.squares[0]}x{spec.squares[1]} squares of {args.square_mm:g} mm, "
               f"{spec.dictionary}; print at 100 % and measure a square")
         return 0
-    try:
-        cams = json.loads(args.intrinsics.read_text())
-        k_src, k_dst, size = cams["K_src"], cams["K_dst"], cams["dst_size"]
-    except (OSError, ValueError, KeyError) as err:
-        raise R2CError(f"cannot read K_src, K_dst and dst_size from {args.intrinsics} ({err}).") from err
+    k_src, k_dst, size = _intrinsics(args.intrinsics)
     est = estimate_pose_charuco(_read(args.moved), k_src, _read(args.nominal), k_dst, spec)
+    if not est.ok:  # a refusal is the user's to fix (board not seen, blurred): one sentence on stderr, exit 2
+        detail = est.reason.removeprefix("refused: ").rstrip(".")
+        raise R2CError(f"the ChArUco pose was refused ({detail}); no calibration written.")
     print(est.reason)
-    if not est.ok:
-        return 1
     atomic_write_json(args.out, {"K_src": k_src, "K_dst": k_dst, "T_dst_src": est.T_dst_src.tolist(),
-                                 "dst_size": list(size)})
+                                 "dst_size": size})
     print(f"wrote {args.out}")
     return 0

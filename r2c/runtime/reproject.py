@@ -143,9 +143,11 @@ def _check_pose(t: object) -> np.ndarray:
 
 def _check_size(dst_size: object) -> tuple[int, int]:
     try:
+        if isinstance(dst_size, (str, bytes)) or any(isinstance(x, (str, bytes, bool)) for x in dst_size):  # type: ignore[union-attr]
+            raise TypeError("a size is two numbers, not text")  # "12" would read as (1, 2)
         h, w = (int(x) for x in dst_size)  # type: ignore[union-attr]
         ok = all(float(x) == int(x) for x in dst_size)  # type: ignore[union-attr]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok or h < 1 or w < 1:
         raise R2CError(f"dst_size must be (height, width) with two positive integers, got {dst_size!r}.")

@@ -119,9 +119,9 @@ class Restorer:
             raise R2CError(f"ONNX model {path} is a folder; give the .onnx file (r2c export onnx writes one).")
         if not path.is_file():
             raise R2CError(f"ONNX model {path} does not exist (make one with r2c export onnx).")
-        if threads is not None and threads < 1:
+        if threads is not None and (not _is_int(threads) or threads < 1):
             raise R2CError(f"threads must be a positive integer or None, got {threads!r}.")
-        if inter_op_threads < 1:
+        if not _is_int(inter_op_threads) or inter_op_threads < 1:
             raise R2CError(f"inter_op_threads must be a positive integer, got {inter_op_threads!r}.")
         options = ort.SessionOptions()
         options.intra_op_num_threads = 0 if threads is None else int(threads)
@@ -145,6 +145,7 @@ class Restorer:
                 f"{path} has graph inputs {sorted(graph_names)} and {len(outputs)} outputs, but its metadata "
                 f"promises inputs {sorted(wanted)} and one output: re-export it with r2c export onnx."
             )
+        _check_graph(path, self.info, inputs, outputs[0])
         self._output = outputs[0].name
         image_input = next(i for i in inputs if i.name == self.info.input_names["image"])
         self._dtype = np.float16 if image_input.type == "tensor(float16)" else np.float32
@@ -270,6 +271,45 @@ class Restorer:
         y += np.float32(0.5)
         np.clip(y, 0.0, 255.0, out=y)
         return np.ascontiguousarray(y.transpose(0, 2, 3, 1)).astype(np.uint8)
+
+
+CHANNELS = {"image": 3, "valid": 1, "reference": 3}  # the channels of each input, as the Restorer feeds them
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _check_graph(path: Path, info: ModelInfo, inputs: Sequence[Any], output: Any) -> None:
+    """Refuse (one sentence) a graph whose inputs or output do not have the layout its metadata declares: float
+    (N, C, H, W) inputs with each input's channels, a rank-4 output, and fixed sizes only for a static export.
+    Otherwise such a file (r2c metadata copied onto another graph) would load and then fail inside ONNX Runtime
+    at the first image."""
+    by_name = {i.name: i for i in inputs}
+    for name in info.inputs:
+        node = by_name[info.input_names[name]]
+        shape = list(node.shape) if isinstance(node.shape, (list, tuple)) else []
+        want = CHANNELS[name]
+        problem = None
+        if node.type not in ("tensor(float)", "tensor(float16)"):
+            problem = f"is {node.type}, not float"
+        elif len(shape) != 4:
+            problem = f"has rank {len(shape)} ({shape}), not (N, {want}, H, W)"
+        elif _is_int(shape[1]) and shape[1] != want:
+            problem = f"has {shape[1]} channels, not {want}"
+        elif info.static_size is None and _is_int(shape[2]) and _is_int(shape[3]):
+            problem = f"is fixed at {shape[2]}x{shape[3]} but the metadata declares a model of any size"
+        elif info.static_size is not None and any(
+            _is_int(d) and d != s for d, s in zip(shape[2:], info.static_size, strict=True)
+        ):
+            problem = f"is {shape[2]}x{shape[3]} but the metadata declares {info.static_size[0]}x{info.static_size[1]}"
+        if problem:
+            raise R2CError(f"{path}: graph input {node.name!r} (the {name}) {problem}, unlike what its r2c metadata "
+                           "declares: re-export it with r2c export onnx.")  # fmt: skip
+    out_shape = list(output.shape) if isinstance(output.shape, (list, tuple)) else []
+    if len(out_shape) != 4 or (_is_int(out_shape[1]) and out_shape[1] != 3):
+        raise R2CError(f"{path}: graph output {output.name!r} has shape {out_shape}, not the (N, 3, H, W) image its "
+                       "r2c metadata declares: re-export it with r2c export onnx.")
 
 
 def _size(value: Any) -> tuple[int, int]:
