@@ -4,6 +4,7 @@
 # lerobot-train (ACT, resumes from its last checkpoint) -> r2c export policy (float16 + reference frames).
 #   bash scripts/train_policy_object.sh            # every step; a finished step is skipped, training resumes
 #   STEPS=20000 bash scripts/train_policy_object.sh
+#   WARM_START=0 bash scripts/train_policy_object.sh   # from scratch rather than from the shipped weights
 # Initial states 20-39 are recorded; lerobot-eval starts its episodes from states 0, 1, 2, ... (20 per task
 # never reach 20) and r2c_libero renders its default reference frames at states 45-49.
 set -euo pipefail
@@ -19,8 +20,10 @@ record_tasks() {
       --out "datasets/object-pp-parts/task-$task" --tasks "$task" --init-states "$STATES" --seed 0 --quiet
   done
 }
-record_tasks 0 2 4 6 8 &
-record_tasks 1 3 5 7 9 &
+# TASKS="0 1 2 3 4 5" records a subset (the shipped checkpoint's tasks); the two workers take alternate tasks.
+read -r -a tasks <<< "${TASKS:-0 1 2 3 4 5 6 7 8 9}"
+record_tasks "${tasks[@]:0:1}" "${tasks[@]:2:1}" "${tasks[@]:4:1}" "${tasks[@]:6:1}" "${tasks[@]:8:1}" &
+record_tasks "${tasks[@]:1:1}" "${tasks[@]:3:1}" "${tasks[@]:5:1}" "${tasks[@]:7:1}" "${tasks[@]:9:1}" &
 wait
 if [ ! -d datasets/object-pp ]; then
   $PY - <<'PY'
@@ -44,6 +47,10 @@ fi
 if [ -f outputs/policy-object/checkpoints/last/pretrained_model/train_config.json ]; then
   .venv/bin/lerobot-train --config_path=outputs/policy-object/checkpoints/last/pretrained_model/train_config.json \
     --resume=true --steps="$STEPS"
+elif [ "${WARM_START:-1}" = 1 ] && [ -f export/policy-libero-object/model.safetensors ]; then
+  # Continue from the shipped checkpoint's weights (a new optimiser); WARM_START=0 trains from scratch.
+  .venv/bin/lerobot-train --config_path=recipes/policy-act-object.json --policy.path=export/policy-libero-object \
+    --steps="$STEPS"
 else
   .venv/bin/lerobot-train --config_path=recipes/policy-act-object.json --steps="$STEPS"
 fi

@@ -19,7 +19,8 @@ def test_demo_runs_end_to_end(tmp_path: Path, capsys) -> None:
     assert onnx.stat().st_size > 0
     with (out / "eval-demo-smoke" / "summary.csv").open() as handle:
         rows = list(csv.DictReader(handle))
-    assert {r["method"] for r in rows} == {"raw", "rerender", "telea", "ref-fill", "r2c"}  # the set has references
+    # The set has references: both reference baselines run.
+    assert {r["method"] for r in rows} == {"raw", "rerender", "telea", "ref-fill", "ref-fill-shaded", "r2c"}
     assert (out / "eval-demo-smoke" / "metrics.png").stat().st_size > 0
     printed = capsys.readouterr().out
     assert "stage times:" in printed and "r2c PSNR / SSIM" in printed

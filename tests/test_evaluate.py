@@ -163,6 +163,31 @@ def test_ref_fill_copies_the_reference_into_holes_only(tmp_path: Path) -> None:
         ref_fill(r.image, missing, view.references[0][:-1])
 
 
+def test_ref_fill_shaded_takes_the_models_non_learned_steps() -> None:
+    from r2c.evaluation.evaluate import ref_fill_shaded
+    from r2c.runtime.inpaint import telea
+    from r2c.runtime.shading import DEFAULT_SHADING
+
+    rng = np.random.default_rng(0)
+    base = rng.integers(60, 200, (48, 64, 3)).astype(np.uint8)
+    valid = np.ones((48, 64), bool)
+    valid[10:20, 30:40] = False
+    # The re-render is the reference under a dimmer light: shading must lift its valid pixels toward it.
+    image = (base.astype(np.float32) * 0.7).astype(np.uint8)
+    image[~valid] = 0
+    out = ref_fill_shaded(image, valid, base, min_agreement=0.0, shading=DEFAULT_SHADING)
+    assert np.array_equal(out[~valid], base[~valid])  # the holes come from the reference
+    before = np.abs(image[valid].astype(int) - base[valid]).mean()
+    after = np.abs(out[valid].astype(int) - base[valid]).mean()
+    assert after < 0.5 * before
+    plain = ref_fill_shaded(image, valid, base, min_agreement=0.0, shading=None)
+    assert np.array_equal(plain[valid], image[valid])
+    # A reference of another scene fails the gate: no copying, the holes go to Telea.
+    other = rng.integers(0, 255, (48, 64, 3)).astype(np.uint8)
+    refused = ref_fill_shaded(image, valid, other, min_agreement=0.9)
+    assert np.array_equal(refused, telea(image, ~valid))
+
+
 def test_set_without_references_still_loads_and_evaluates(tmp_path: Path) -> None:
     from r2c.evaluation.evaluate import evaluate
     from r2c.evaluation.shiftset import ShiftSet
@@ -206,7 +231,7 @@ def test_reference_model_runs_three_ways_and_reports_every_method(tmp_path: Path
     assert all(c["reference"] is None for c in gated.calls)
     # ... so the plumbing of the three ways is checked with the gate off.
     rows = evaluate(shiftset, model, tmp_path / "out", min_reference_agreement=0.0)
-    assert [r.method for r in rows[:7]] == list(METHODS)
+    assert [r.method for r in rows[: len(METHODS)]] == list(METHODS)
     first = model.calls[:3]  # the first view (scene 0): its own reference, libero_10's, none
     assert [None if c["reference"] is None else int(c["reference"][0, 0, 0]) for c in first] == [1, 21, None]
     assert all(c["valid"].dtype == bool and c["valid"].all() for c in first)  # the unshifted view misses nothing
@@ -221,7 +246,7 @@ def test_reference_model_runs_three_ways_and_reports_every_method(tmp_path: Path
     # An image-only model (also one without `inputs`, from before the reference inputs) gives just r2c.
     for image_only in (_FakeRestorer(None), _FakeRestorer(("image",))):
         methods = {r.method for r in evaluate(shiftset, image_only, tmp_path / "out2")}
-        assert methods == {"raw", "rerender", "telea", "ref-fill", "r2c"}
+        assert methods == {"raw", "rerender", "telea", "ref-fill", "ref-fill-shaded", "r2c"}
         assert image_only.calls == [{}] * len(shiftset)
 
 

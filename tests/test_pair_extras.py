@@ -11,7 +11,7 @@ from r2c.data.datamodule import PairDataset, StoreUnion, open_split
 from r2c.data.degrade import pair_rng
 from r2c.data.pair_store import Pair, PairStore, write_manifest, write_shard
 from r2c.data.photometric import PhotometricConfig, apply_photometric
-from r2c.data.references import ReferenceConfig, pick_reference
+from r2c.data.references import ReferenceConfig, draw_reference
 from r2c.errors import R2CError
 
 
@@ -39,18 +39,18 @@ def test_reference_kinds_follow_the_shares_and_fall_back() -> None:
     scenes = {0: "a", 1: "a", 2: "b", 3: "b"}
     lengths = dict.fromkeys(scenes, 10)
     config = ReferenceConfig()
-    picks = [pick_reference(0, e, f, scenes, lengths, config) for e in scenes for f in range(50)]
+    picks = [draw_reference(0, e, f, scenes, lengths, config) for e in scenes for f in range(50)]
     share = np.mean([p.kind == "same-scene" for p in picks])
     assert 0.6 < share < 0.8
     for (e, f), p in zip([(e, f) for e in scenes for f in range(50)], picks, strict=True):
-        assert p == pick_reference(0, e, f, scenes, lengths, config)  # a pure function of (seed, episode, frame)
+        assert p == draw_reference(0, e, f, scenes, lengths, config)  # a pure function of (seed, episode, frame)
         if p.kind == "same-scene":
             assert p.episode_index != e and scenes[p.episode_index] == scenes[e]
         elif p.kind == "unrelated":
             assert scenes[p.episode_index] != scenes[e]
         if p.frame_index is not None:
             assert 0 <= p.frame_index < 10
-    alone = pick_reference(0, 0, 0, {0: "a"}, {0: 10}, ReferenceConfig(same_scene=1.0, unrelated=0.0, none=0.0))
+    alone = draw_reference(0, 0, 0, {0: "a"}, {0: 10}, ReferenceConfig(same_scene=1.0, unrelated=0.0, none=0.0))
     assert alone.kind == "none" and alone.requested == "same-scene"
 
 

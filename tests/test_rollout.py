@@ -213,7 +213,7 @@ def test_rollout_through_the_executor_reports_each_method(tmp_path: Path) -> Non
     out = tmp_path / "lat"
     args = [
         "--episodes", "1", "--displacements", "0.0", "--conditions", "raw", "--execution", "sync", "etca",
-        "--latency-ms", "300", "--max-frames", "6", "--out", str(out), "--quiet",
+        "--latency-ms", "300", "--max-frames", "6", "--videos", "1", "--out", str(out), "--quiet",
     ]  # fmt: skip
     assert main(args) == 0
     summary = json.loads((out / "rollout.json").read_text())
@@ -222,6 +222,33 @@ def test_rollout_through_the_executor_reports_each_method(tmp_path: Path) -> Non
     # 300 ms at 10 Hz: a synchronous robot stands still for 3 ticks before its first chunk arrives.
     assert cell["sync@300ms"]["idle_s"] >= 0.3 - 1e-9
     assert summary["success"] == {}
+    # Executed episodes are filmed too, one file per execution method (none overwrites another).
+    videos = sorted(p.name for p in (out / "videos").glob("*.mp4"))
+    assert videos == ["raw_0.0m_etca300ms_ep0.mp4", "raw_0.0m_sync300ms_ep0.mp4"]
+
+
+def test_displacement_keys_keep_one_decimal_and_never_merge() -> None:
+    from r2c.libero.rollout_report import displacement_key
+
+    assert [displacement_key(d) for d in (0.0, 0.1, 0.5, 0.9)] == ["0.0", "0.1", "0.5", "0.9"]
+    assert displacement_key(0.05) == "0.05" and displacement_key(0.15) == "0.15"
+    keys = [displacement_key(d) for d in (0.0, 0.05, 0.1, 0.15, 0.2)]
+    assert len(set(keys)) == len(keys)
+
+
+def test_paired_completion_compares_the_same_episodes() -> None:
+    from r2c.libero.rollout_report import paired_completion
+
+    # sync fails the slow episode 2; ETCA completes it. Own-success means would favour sync (4.0 vs 5.0 s);
+    # on the episodes both completed ETCA is faster.
+    sync = [{"episode": 0, "success": True, "completion_s": 4.0}, {"episode": 1, "success": True, "completion_s": 4.0},
+            {"episode": 2, "success": False, "completion_s": None}]  # fmt: skip
+    etca = [{"episode": 0, "success": True, "completion_s": 3.0}, {"episode": 1, "success": True, "completion_s": 3.0},
+            {"episode": 2, "success": True, "completion_s": 9.0}]  # fmt: skip
+    means, n = paired_completion({"sync": sync, "etca": etca})
+    assert n == 2 and means == {"sync": 4.0, "etca": 3.0}
+    means, n = paired_completion({"sync": sync[2:], "etca": etca[2:]})
+    assert n == 0 and means == {}
 
 
 @pytest.mark.sim

@@ -40,7 +40,7 @@ from r2c.data.pair_store import read_png, read_shard_index, shard_complete, shar
 from r2c.data.photometric import PhotometricConfig
 from r2c.data.photometric import config_record as photometric_record
 from r2c.data.preview import pick_evenly, preview_grid
-from r2c.data.references import ReferenceConfig, pick_reference
+from r2c.data.references import ReferenceConfig, draw_reference
 from r2c.data.references import config_record as reference_record
 from r2c.data.shard_builder import STREAM_SPLIT, ShardTask
 from r2c.errors import R2CError
@@ -271,7 +271,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         frames = sample_frame_indices(source.episode_length(episode), config.stride, config.max_frames)
         picks = None
         if config.references.enabled:
-            picks = tuple(pick_reference(config.seed, episode, f, scenes, lengths, config.references) for f in frames)
+            picks = tuple(draw_reference(config.seed, episode, f, scenes, lengths, config.references) for f in frames)
         ref_episodes = sorted({p.episode_index for p in picks or () if p.episode_index is not None})
         tasks.append(
             ShardTask(

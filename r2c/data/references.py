@@ -59,7 +59,7 @@ def scene_groups(episode_scenes: Mapping[int, str]) -> dict[str, list[int]]:
     return groups
 
 
-def pick_reference(
+def draw_reference(
     seed: int,
     episode_index: int,
     frame_index: int,

@@ -2,7 +2,8 @@
 
 For every shifted view: the raw shifted image, its re-render into the training camera (``r2c.runtime.reproject``),
 the re-render inpainted with OpenCV Telea (the classical baseline), the re-render with its holes copied from a
-reference frame of the same scene ("ref-fill", when the set has references), and the re-render restored by R2C
+reference frame of the same scene ("ref-fill", when the set has references; "ref-fill-shaded" after the gate and
+shading steps the model's input gets), and the re-render restored by R2C
 (``r2c.runtime.Restorer``); a reference-guided model runs with the scene's reference, with an unrelated scene's
 reference and with none. Whole-frame metrics, and the same metrics on the re-render's missing pixels only.
 """
@@ -24,17 +25,18 @@ from r2c.atomic import atomic_write_bytes, atomic_write_text
 from r2c.data.pair_store import encode_png
 from r2c.evaluation.metrics import score
 from r2c.evaluation.shiftset import ShiftItem, ShiftSet
+from r2c.runtime.inpaint import TELEA_RADIUS as TELEA_RADIUS
+from r2c.runtime.inpaint import telea as telea
 from r2c.runtime.keep_valid import KEEP_VALID_BELOW
 from r2c.runtime.pipeline import restore_rendered
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
 from r2c.runtime.reproject import reproject
 from r2c.runtime.restorer import Restorer
-from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig
+from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
 
-METHODS = ("raw", "rerender", "telea", "ref-fill", "r2c", "r2c-unrelated", "r2c-noref")
+METHODS = ("raw", "rerender", "telea", "ref-fill", "ref-fill-shaded", "r2c", "r2c-unrelated", "r2c-noref")
 # Everything a results folder holds (evaluate + write_reports); `r2c eval` replaces only folders made of these.
 RESULT_NAMES = frozenset({"views.csv", "summary.csv", "summary.md", "metrics.png", "grids"})
-TELEA_RADIUS = 3
 
 
 @dataclass(frozen=True)
@@ -59,17 +61,29 @@ def displacement_bin(displacement: float) -> float:
     return round(round(float(displacement) * 10) / 10, 1)
 
 
-def telea(image: np.ndarray, missing: np.ndarray) -> np.ndarray:
-    """OpenCV Telea inpainting of the ``missing`` (bool HxW) pixels of a uint8 RGB image."""
-    return cv2.inpaint(image, missing.astype(np.uint8), TELEA_RADIUS, cv2.INPAINT_TELEA)
-
-
 def ref_fill(image: np.ndarray, missing: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """The re-render (uint8 HxWx3) with its ``missing`` (bool HxW) pixels copied from ``reference`` (uint8 HxWx3,
     a nominal-camera frame of the same scene at another moment): restoration with no learning at all."""
     if reference.shape != image.shape:
         raise ValueError(f"reference {reference.shape} and image {image.shape} must have the same shape")
     return np.where(missing[..., None], reference, image)
+
+
+def ref_fill_shaded(
+    image: np.ndarray, valid: np.ndarray, reference: np.ndarray,
+    min_agreement: float = MIN_REFERENCE_AGREEMENT, shading: ShadingConfig | None = DEFAULT_SHADING,
+) -> np.ndarray:
+    """ref-fill after the same non-learned steps a reference-guided model's input gets: the agreement gate
+    (:func:`r2c.runtime.reference.usable_reference`; a refused reference leaves the holes to Telea, as no model is
+    involved) and the reference's shading on the valid pixels (None = as re-rendered). So that the table shows
+    the learned part of R2C's gain alone. uint8 (H, W, 3) re-render, bool (H, W) valid, uint8 (H, W, 3)
+    reference -> uint8 (H, W, 3)."""
+    usable = usable_reference(image, valid, reference, min_agreement)[0]
+    if usable is None:
+        return telea(image, ~valid)
+    if shading is not None:
+        image = correct_shading(image, valid, usable, shading)
+    return ref_fill(image, ~valid, usable)
 
 
 def restore_outputs(
@@ -142,6 +156,9 @@ def evaluate(
         outputs = {"raw": raw, "rerender": render.image, "telea": telea(render.image, missing)}
         if view.references:
             outputs["ref-fill"] = ref_fill(render.image, missing, view.references[0])
+            outputs["ref-fill-shaded"] = ref_fill_shaded(
+                render.image, render.valid, view.references[0], min_reference_agreement, shading
+            )
         if restorer is not None:
             outputs.update(
                 restore_outputs(

@@ -71,15 +71,14 @@ def export_policy(src: Path, dst: Path, references: Path | None = None, count: i
         if references is not None:
             import cv2
 
-            from r2c.libero.policy import IMAGE_KEY
-            from r2c.libero.rollout import load_references
+            from r2c.data.reference_frames import EXTERNAL_CAMERA, load_reference_frames
 
             features = json.loads((pretrained / "config.json").read_text())["input_features"]
             # The external camera's size: r2c's key, else LeRobot's LIBERO key, else the first camera.
             cameras = [k for k, v in features.items() if v.get("type") == "VISUAL"]
-            key = next((k for k in (IMAGE_KEY, "observation.images.image") if k in features), cameras[0])
+            key = next((k for k in (EXTERNAL_CAMERA, "observation.images.image") if k in features), cameras[0])
             shape = features[key]["shape"]
-            frames = load_references(references, (int(shape[1]), int(shape[2])), count)
+            frames = load_reference_frames(references, (int(shape[1]), int(shape[2])), count)
             (tmp / "references").mkdir()
             for i, frame in enumerate(frames):
                 ok, png = cv2.imencode(".png", np.ascontiguousarray(frame[:, :, ::-1]))

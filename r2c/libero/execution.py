@@ -43,9 +43,11 @@ class LiberoRobot:
     """:class:`~r2c.runtime.executor.Robot` over a :class:`LiberoScene` with a touch task and a view condition."""
 
     def __init__(
-        self, scene: LiberoScene, task: TouchTask, view: ViewCondition, T_dst_src: np.ndarray, control_freq: int
+        self, scene: LiberoScene, task: TouchTask, view: ViewCondition, T_dst_src: np.ndarray, control_freq: int,
+        frames: list[np.ndarray] | None = None,
     ) -> None:
         self.scene, self.task, self.view = scene, task, view
+        self.frames = frames  # the policy's view of every observation, for the rollout's videos (None = not kept)
         self._T = T_dst_src
         self._control_freq = control_freq
         self._command: np.ndarray | None = None
@@ -58,7 +60,10 @@ class LiberoRobot:
         if not self._started:
             self.view.start(rgbd, self._T)
             self._started = True
-        return {"image": self.view(rgbd), "state": self.scene.joint_state()}
+        image = self.view(rgbd)
+        if self.frames is not None:
+            self.frames.append(image)
+        return {"image": image, "state": self.scene.joint_state()}
 
     def read_joints(self) -> np.ndarray:
         return self.scene.eef_pose()[0]
@@ -90,9 +95,11 @@ def run_execution(
     max_duration_s: float,
     fps: int,
     control_freq: int,
+    frames: list[np.ndarray] | None = None,
 ) -> ExecutionResult:
-    """Run one episode with ``method`` (:data:`EXECUTION_METHODS`) and a fixed inference latency."""
-    robot = LiberoRobot(scene, task, view, T_dst_src, control_freq)
+    """Run one episode with ``method`` (:data:`EXECUTION_METHODS`) and a fixed inference latency; ``frames``
+    (a list) collects the policy's view at each observation, for a video."""
+    robot = LiberoRobot(scene, task, view, T_dst_src, control_freq, frames)
     clock = SimClock()
     clock.add_listener(robot.advance)
     policy.reset()

@@ -37,7 +37,7 @@ from r2c.libero.rollout_config import (
     load_references,
 )
 from r2c.libero.rollout_episodes import _init_worker, _run_spec, _Worker
-from r2c.libero.rollout_report import _plot, _write_video, markdown_table, summarise
+from r2c.libero.rollout_report import _plot, _write_video, displacement_key, markdown_table, summarise
 from r2c.libero.statistics import wilson_interval
 
 __all__ = [
@@ -119,7 +119,8 @@ def run(config: RolloutConfig, out: Path, workers: int = 1, videos: int = 2, qui
             for row in rows:
                 frames = row.pop("_video")
                 if frames:
-                    name = f"{row['condition']}_{row['displacement']:.1f}m_ep{row['episode']}.mp4"
+                    how = "" if row["mode"] == "direct" else f"_{row['mode']}{row['latency_ms']:g}ms"
+                    name = f"{row['condition']}_{displacement_key(row['displacement'])}m{how}_ep{row['episode']}.mp4"
                     _write_video(frames, out / "videos" / name, config.fps)
                 row["config"] = key
                 handle.write(json.dumps(row) + "\n")

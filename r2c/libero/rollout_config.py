@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from r2c.data.reference_frames import load_reference_frames
 from r2c.errors import R2CError
 from r2c.libero.env import resolve_task
 from r2c.libero.selection import parse_index_list
@@ -66,34 +67,9 @@ def _seed(*parts: int) -> int:
 
 
 def load_references(source: str | Path, size: tuple[int, int], count: int = 24) -> list[np.ndarray]:
-    """Training-camera frames: PNGs in a folder, or the first frames of ``count`` episodes of a LeRobot dataset."""
-    import cv2
-
-    source = Path(source)
-    if not source.exists():
-        raise R2CError(f"reference source {source} does not exist.")
-    frames: list[np.ndarray] = []
-    if (source / "meta" / "info.json").is_file():
-        from r2c.data.lerobot_source import open_source, read_frames
-
-        dataset = open_source(None, source)
-        camera = dataset.resolve_camera("observation.images.agentview")
-        episodes = list(dataset.episode_indices)
-        picked = [episodes[i] for i in np.linspace(0, len(episodes) - 1, min(count, len(episodes))).astype(int)]
-        for episode in dict.fromkeys(picked):
-            frames += [image for _, image in read_frames(dataset.episode_source(episode, camera), [0], size)]
-    else:
-        for png in sorted(source.glob("*.png"))[:count]:
-            image = cv2.imread(str(png), cv2.IMREAD_COLOR)
-            if image is None:
-                raise R2CError(f"cannot read reference image {png}.")
-            frames.append(np.ascontiguousarray(image[:, :, ::-1]))
-    if not frames:
-        raise R2CError(f"no reference frames found in {source}.")
-    bad = [f.shape for f in frames if f.shape != (*size, 3)]
-    if bad:
-        raise R2CError(f"reference frames are {bad[0][:2]}, the policy's camera is {size}.")
-    return frames
+    """Training-camera frames: PNGs in a folder, or the first frames of ``count`` episodes of a LeRobot dataset
+    (:func:`r2c.data.reference_frames.load_reference_frames`)."""
+    return load_reference_frames(source, size, count)
 
 
 def build_parser() -> argparse.ArgumentParser:

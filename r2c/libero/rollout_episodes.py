@@ -79,7 +79,8 @@ class _Worker:
         return {"success": False, "frames": cfg.max_frames, "completion_s": None}
 
     def _executed(
-        self, task: Any, view_fn: Any, T_dst_src: np.ndarray, method: str, latency_ms: float
+        self, task: Any, view_fn: Any, T_dst_src: np.ndarray, method: str, latency_ms: float,
+        frames: list[np.ndarray] | None = None,
     ) -> dict[str, Any]:
         """One episode through r2c's asynchronous executor with ``method`` and a fixed inference latency."""
         from r2c.libero.execution import run_execution
@@ -87,7 +88,7 @@ class _Worker:
         cfg = self.config
         result = run_execution(
             self.scene, task, view_fn, self.policy, T_dst_src, method, latency_ms / 1000.0,
-            cfg.max_frames / cfg.fps, cfg.fps, cfg.control_freq,
+            cfg.max_frames / cfg.fps, cfg.fps, cfg.control_freq, frames,
         )  # fmt: skip
         return {
             "success": result.success, "frames": round(result.completion_s * cfg.fps),
@@ -114,10 +115,11 @@ class _Worker:
                 started = time.perf_counter()
                 self.policy.inference_ms.clear()
                 frames: list[np.ndarray] = []
+                keep = frames if name in video_conditions else None
                 if mode == "direct":
-                    outcome = self._direct(task, view_fn, T_dst_src, frames if name in video_conditions else None)
+                    outcome = self._direct(task, view_fn, T_dst_src, keep)
                 else:
-                    outcome = self._executed(task, view_fn, T_dst_src, mode, latency_ms)
+                    outcome = self._executed(task, view_fn, T_dst_src, mode, latency_ms, keep)
                 records.append({
                     "condition": name, "mode": mode, "latency_ms": latency_ms, "displacement": spec.displacement,
                     "episode": spec.index, "init_state": state, **outcome,

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from r2c.errors import R2CError
-from r2c.evaluation.evaluate import telea
 from r2c.libero.env import RGBD
+from r2c.runtime.inpaint import telea
 from r2c.runtime.pipeline import Calibration, RestorePipeline
 from r2c.runtime.pose import estimate_pose, pose_error
 from r2c.runtime.reference import pick_reference

@@ -43,6 +43,7 @@ _EXPORTS: dict[str, str] = {
     "shading_gain": "r2c.runtime.shading",
     "correct_shading": "r2c.runtime.shading",
     "keep_valid_pixels": "r2c.runtime.keep_valid",
+    "telea": "r2c.runtime.inpaint",
     "estimate_pose": "r2c.runtime.pose",
     "PoseEstimate": "r2c.runtime.pose",
     "PoseEstimator": "r2c.runtime.pose",
