@@ -100,7 +100,19 @@ def main(argv: Sequence[str]) -> int:
     models += [(path.stem, path) for path in SHIPPED_MODELS if path.is_file()]
     for name, model in models:
         stage(f"eval {name}", lambda m=model, n=name: _run(["eval", str(args.shifts), "--model", str(m),
-                                                            "--out", str(args.out / f"eval-{n}")]))
-    print("\nstage times:", ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
+                                                            "--out", str(args.out / f"eval-{n}"), "--no-table"]))
+    from r2c.demo_summary import summary_table
+
+    print(
+        f"\nr2c demo: PSNR dB / SSIM against the nominal view on {args.shifts.name}, mean over its views and"
+        " camera-shift families per displacement group (a reference-guided model with the scene's reference):\n"
+    )
+    print(summary_table([(name, args.out / f"eval-{name}") for name, _ in models]))
+    print(
+        "\nPer-family tables (summary.md, summary.csv), plots (metrics.png) and image grids (grids/):"
+        f" {args.out}/eval-<model>/. The smoke model trained for a minute; the shipped models are the"
+        " ones to compare."
+    )
+    print("stage times:", ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     print(f"outputs: pairs {args.pairs}, run {args.run_dir}, model {args.onnx}, evaluation {args.out}")
     return 0

@@ -56,6 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
         "valid pixels (default: RestorePipeline's, r2c.runtime.keep_valid.KEEP_VALID_BELOW = 0.1; 0 = the model's "
         "output as it is, the 0.1.0 behaviour)",
     )  # fmt: skip
+    parser.add_argument(
+        "--no-table", action="store_true",
+        help="do not print summary.md (it is still written); for callers that print their own summary",
+    )  # fmt: skip
     return parser
 
 
@@ -125,6 +129,7 @@ def main(argv: Sequence[str]) -> int:
                         shading=None if args.no_shading_correction else DEFAULT_SHADING,
                         keep_valid_below=keep_below)
         write_reports(rows, staging)
-    print((out / "summary.md").read_text())
+    if not args.no_table:
+        print((out / "summary.md").read_text())
     print(f"wrote {out}/views.csv, summary.csv, summary.md, metrics.png and grids/")
     return 0
