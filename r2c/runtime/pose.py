@@ -30,7 +30,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import StrEnum
 from typing import Any
 
@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
+from r2c.runtime.registration import GeometricRegistrar, RegistrationConfig
 from r2c.runtime.reproject import reproject
 
 
@@ -210,12 +211,27 @@ def _pnp_ransac(
         if guess is not None:
             rvec, tvec = _rvec_tvec(guess)
             ok, rvec, tvec, idx = cv2.solvePnPRansac(
-                obj32, img32, K, None, rvec, tvec, useExtrinsicGuess=True, iterationsCount=iterations,
-                reprojectionError=px, confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE,
+                obj32,
+                img32,
+                K,
+                None,
+                rvec,
+                tvec,
+                useExtrinsicGuess=True,
+                iterationsCount=iterations,
+                reprojectionError=px,
+                confidence=0.999,
+                flags=cv2.SOLVEPNP_ITERATIVE,
             )
         else:
             ok, rvec, tvec, idx = cv2.solvePnPRansac(
-                obj32, img32, K, None, iterationsCount=iterations, reprojectionError=px, confidence=0.999,
+                obj32,
+                img32,
+                K,
+                None,
+                iterationsCount=iterations,
+                reprojectionError=px,
+                confidence=0.999,
                 flags=cv2.SOLVEPNP_EPNP,
             )
     except cv2.error:
@@ -351,6 +367,25 @@ def confidence_from(agreement: float, inliers: int, spread: float, coverage: flo
     return float(a * np.sqrt(n) * np.sqrt(s) * np.sqrt(c))
 
 
+def _check_reference_depths(depths: object, references: list[np.ndarray]) -> list[np.ndarray]:
+    """The references' depths as float32 (H', W') metres, one per reference, each with some valid value."""
+    if isinstance(depths, np.ndarray) and depths.ndim == 2:
+        depths = [depths]
+    if not isinstance(depths, Sequence | np.ndarray) or len(depths) != len(references):
+        n = len(depths) if isinstance(depths, Sequence | np.ndarray) else type(depths).__name__
+        raise R2CError(f"reference_depths must hold one depth map per reference ({len(references)}), got {n}.")
+    out = []
+    for k, (d, r) in enumerate(zip(depths, references, strict=True)):
+        if not isinstance(d, np.ndarray) or d.dtype.kind != "f" or d.shape != r.shape[:2]:
+            desc = f"{d.dtype} {d.shape}" if isinstance(d, np.ndarray) else type(d).__name__
+            raise R2CError(f"reference depth {k} must be a float (H, W) array in metres of its reference's size "
+                           f"{r.shape[0]}x{r.shape[1]}, got {desc}.")  # fmt: skip
+        if not np.any(np.isfinite(d) & (d > 0)):
+            raise R2CError(f"reference depth {k} has no valid value (all <= 0, NaN or inf).")
+        out.append(np.ascontiguousarray(d, np.float32))
+    return out
+
+
 # ----------------------------------------------------------------------------------------------- the estimator
 
 
@@ -366,7 +401,15 @@ class PoseEstimator:
     ``estimate(rgb, depth, K_src)`` returns a :class:`PoseEstimate`; reference features are computed once here.
     """
 
-    def __init__(self, references: Sequence[np.ndarray], K_dst: np.ndarray, config: PoseConfig | None = None) -> None:
+    def __init__(
+        self,
+        references: Sequence[np.ndarray],
+        K_dst: np.ndarray,
+        config: PoseConfig | None = None,
+        *,
+        reference_depths: Sequence[np.ndarray] | None = None,
+        registration: RegistrationConfig | None = None,
+    ) -> None:
         if isinstance(references, np.ndarray) and references.ndim == 3:
             references = [references]
         refs = [_check_rgb(r, f"reference {i}") for i, r in enumerate(references)]
@@ -385,6 +428,10 @@ class PoseEstimator:
         self._extract = _SiftExtractor(self.config)
         self.features = [self._extract(g) for g in self.greys]
         self._matcher = cv2.BFMatcher(cv2.NORM_L2)
+        self.geometry: GeometricRegistrar | None = None
+        if reference_depths is not None:
+            depths = _check_reference_depths(reference_depths, refs)
+            self.geometry = GeometricRegistrar(refs, depths, self.K_dst, registration)
 
     # ----- stage 1: feature matches -> first poses
     def _matches(self, moved: _Features, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -510,8 +557,14 @@ class PoseEstimator:
                 for _ in range(level):
                     rl = cv2.pyrDown(rl)
                     ml = cv2.pyrDown(ml)
-                refs.append((rl, cv2.Sobel(rl, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
-                             cv2.Sobel(rl, cv2.CV_32F, 0, 1, ksize=3, scale=0.125), ml))
+                refs.append(
+                    (
+                        rl,
+                        cv2.Sobel(rl, cv2.CV_32F, 1, 0, ksize=3, scale=0.125),
+                        cv2.Sobel(rl, cv2.CV_32F, 0, 1, ksize=3, scale=0.125),
+                        ml,
+                    )
+                )
             for i in range(cfg.align_iterations):
                 if i % 5 == 0:
                     visible = self._visible(rgb, d, K_src, T, uu, vv)
@@ -529,7 +582,12 @@ class PoseEstimator:
 
     def estimate(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray) -> PoseEstimate:
         """The moved camera's pose: ``rgb`` uint8 (H, W, 3), ``depth`` float (H, W) metres aligned with it
-        (<= 0, NaN, inf = none), ``K_src`` (3, 3) its intrinsics. Never raises on a hard view: refuses it."""
+        (<= 0, NaN, inf = none), ``K_src`` (3, 3) its intrinsics. Never raises on a hard view: refuses it.
+
+        Without reference depths this is the appearance path alone. With them, appearance and geometry each
+        propose poses, the geometric check (depth and colour agreement, per-reference consistency) refines
+        and picks among all of them, or refuses; only where the depth cannot pin the pose (a plane) does the
+        appearance path's own verdict stand. ``details["appearance"]`` holds the appearance path's estimate."""
         t0 = time.perf_counter()
         rgb = _check_rgb(rgb, "rgb")
         if not isinstance(depth, np.ndarray) or depth.dtype.kind != "f" or depth.shape[:2] != rgb.shape[:2]:
@@ -544,6 +602,48 @@ class PoseEstimator:
                 "and K_dst are the same matrix: one of them belongs to images of another size (scale it with "
                 "r2c.runtime.reproject.scale_intrinsics, or resize the images)."
             )
+        if not np.any(np.isfinite(depth) & (depth > 0)):
+            raise R2CError("depth has no valid value (all <= 0, NaN or inf): the pose needs the moved camera's depth.")
+        appearance = self._appearance(rgb, depth, K_src, t0)
+        if self.geometry is None:
+            return appearance
+        return self._combine(rgb, depth, K_src, appearance, t0)
+
+    def _combine(
+        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, appearance: PoseEstimate, t0: float
+    ) -> PoseEstimate:
+        """The geometric path with the appearance path's poses among its candidates, and the verdict."""
+        assert self.geometry is not None
+        candidates = [T for T, _ in appearance.details.get("refined", [])]
+        geo = self.geometry.register(rgb, depth, K_src, candidates)
+        details: dict[str, Any] = {
+            **geo.details,
+            "appearance": {"ok": appearance.ok, "confidence": appearance.confidence, "reason": appearance.reason,
+                           "T_dst_src": appearance.T_dst_src, "ms": appearance.details.get("ms", {})},
+            "geometry": {"ok": geo.ok, "confidence": geo.confidence, "reason": geo.reason,
+                         "degenerate": geo.degenerate},
+            "refined": list(geo.details.get("refined", [])) + list(appearance.details.get("refined", [])),
+        }  # fmt: skip
+        details["ms"] = {**geo.details.get("ms", {}), "appearance": appearance.details.get("ms", {}).get("total", 0.0),
+                         "total": (time.perf_counter() - t0) * 1e3}  # fmt: skip
+        if geo.degenerate:
+            # The depth leaves directions free (a plane): only appearance can speak, with its own check.
+            reason = f"{appearance.reason.rstrip('.')} (appearance only: {geo.reason.removeprefix('refused: ')})"
+            return replace(appearance, reason=reason, details=details)
+        share = float(geo.details.get("share", 0.0))
+        return PoseEstimate(
+            geo.T_dst_src,
+            geo.ok,
+            geo.confidence,
+            geo.reason,
+            inliers=appearance.inliers,
+            agreement=share,
+            coverage=float(geo.details.get("depth_share", 0.0)),
+            details=details,
+        )
+
+    def _appearance(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, t0: float) -> PoseEstimate:
+        """The appearance path (SIFT + PnP + direct photometric alignment) on checked inputs."""
         cfg = self.config
         feats = self._extract(_grey(rgb))
         xyz, keep = _lift(feats.points, depth, K_src)
@@ -556,7 +656,9 @@ class PoseEstimator:
         if not cands:
             details["ms"] = {"total": (time.perf_counter() - t0) * 1e3}
             return PoseEstimate(
-                np.eye(4), False, 0.0,
+                np.eye(4),
+                False,
+                0.0,
                 f"refused: too few consistent feature matches with the references ({len(obj)} matches, none "
                 f"giving {cfg.min_inliers} PnP inliers); the view may show another scene or too little texture.",
                 details=details,
@@ -575,9 +677,16 @@ class PoseEstimator:
         conf, (T, inl, spread, agree, cov, n0) = best
         t3 = time.perf_counter()
         details.update(
-            first_inliers=n0, hypotheses=len(cands), spread=spread, refined=refined,
-            ms={"features": (t1 - t0) * 1e3, "first": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3,
-                "total": (t3 - t0) * 1e3},
+            first_inliers=n0,
+            hypotheses=len(cands),
+            spread=spread,
+            refined=refined,
+            ms={
+                "features": (t1 - t0) * 1e3,
+                "first": (t2 - t1) * 1e3,
+                "refine": (t3 - t2) * 1e3,
+                "total": (t3 - t0) * 1e3,
+            },
         )
         ok = conf >= cfg.min_confidence
         summary = f"{agree:.0%} of the re-render agrees with the references ({inl} pixels fit), confidence {conf:.2f}"
@@ -599,6 +708,8 @@ def estimate_pose(
     references: Sequence[np.ndarray],
     K_dst: np.ndarray,
     config: PoseConfig | None = None,
+    *,
+    reference_depths: Sequence[np.ndarray] | None = None,
 ) -> PoseEstimate:
     """The moved camera's pose ``T_dst_src`` from its RGB-D and nominal-view reference frames.
 
@@ -610,10 +721,14 @@ def estimate_pose(
             may differ from H, W when ``K_dst`` is the training camera's intrinsics at H' x W'.
         K_dst: (3, 3) intrinsics of the training camera, for images of H' x W'.
         config: :class:`PoseConfig` (None = defaults).
+        reference_depths: float (H', W') z-depth in metres of each reference, in the same order (<= 0, NaN,
+            inf = none); with them the geometric path runs beside the appearance path (see
+            :meth:`PoseEstimator.estimate`).
 
     Raises:
-        R2CError: on an empty image, a wrong dtype or shape, or intrinsics that do not fit their image's size
-        (principal point outside the middle half of the image, or one matrix for two image sizes).
+        R2CError: on an empty image, a wrong dtype or shape, a depth without any valid value, reference depths
+        that do not match the references, or intrinsics that do not fit their image's size (principal point
+        outside the middle half of the image, or one matrix for two image sizes).
 
     Returns:
         :class:`PoseEstimate`; use ``T_dst_src`` only when ``ok`` is True. Reference features are cached across
@@ -626,13 +741,22 @@ def estimate_pose(
         h.update(np.ascontiguousarray(r).tobytes() if isinstance(r, np.ndarray) else b"?")
     h.update(np.asarray(K_dst, np.float64).tobytes())
     h.update(repr(config).encode())
+    if reference_depths is not None:
+        depths = (
+            [reference_depths]
+            if isinstance(reference_depths, np.ndarray) and reference_depths.ndim == 2
+            else reference_depths
+        )
+        h.update(b"depth")
+        for d in depths:
+            h.update(np.ascontiguousarray(d).tobytes() if isinstance(d, np.ndarray) else b"?")
     key = h.digest()
     with _ESTIMATORS_LOCK:
         est = _ESTIMATORS.get(key)
         if est is not None:
             _ESTIMATORS.move_to_end(key)
     if est is None:
-        built = PoseEstimator(references, K_dst, config)
+        built = PoseEstimator(references, K_dst, config, reference_depths=reference_depths)
         with _ESTIMATORS_LOCK:
             est = _ESTIMATORS.setdefault(key, built)  # another thread may have built the same one meanwhile
             _ESTIMATORS.move_to_end(key)
@@ -692,6 +816,7 @@ class PoseTracker:
         K_src: (3, 3) intrinsics of the moved camera.
         dst_size: (H, W) of the training view, for :meth:`calibration` (default: the references' size).
         drop: relative agreement under which the view no longer agrees with the pose (0-1).
+        reference_depths: float (H', W') metres per reference: (re-)estimates use the geometric path too.
     """
 
     def __init__(
@@ -703,8 +828,9 @@ class PoseTracker:
         dst_size: tuple[int, int] | None = None,
         config: PoseConfig | None = None,
         drop: float = 0.85,
+        reference_depths: Sequence[np.ndarray] | None = None,
     ) -> None:
-        self.estimator = PoseEstimator(references, K_dst, config)
+        self.estimator = PoseEstimator(references, K_dst, config, reference_depths=reference_depths)
         self.K_src = _check_k(K_src, "K_src")
         self.dst_size = tuple(dst_size) if dst_size is not None else self.estimator.size
         if not 0.0 < drop < 1.0:
@@ -728,8 +854,13 @@ class PoseTracker:
         if self.T_dst_src is not None:
             agree = self._agreement(rgb, depth, self.T_dst_src)
             if agree >= self.drop * self.baseline:
-                return TrackStep(TrackStatus.KEPT, self.T_dst_src, agree, None,
-                                 f"kept the pose: agreement {agree:.2f} (accepted at {self.baseline:.2f}).")
+                return TrackStep(
+                    TrackStatus.KEPT,
+                    self.T_dst_src,
+                    agree,
+                    None,
+                    f"kept the pose: agreement {agree:.2f} (accepted at {self.baseline:.2f}).",
+                )
         else:
             agree = 0.0
         had_pose = self.T_dst_src is not None
