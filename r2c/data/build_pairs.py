@@ -182,6 +182,9 @@ def _identity(config: BuildConfig, provenance: dict[str, Any]) -> dict[str, Any]
         ),
         "photometric": photometric_record(config.photometric),
         "references": reference_record(config.references),
+        # Where references come from; recorded only where it changes the pairs (stores built before it had val
+        # episodes in the pool), so a store without val episodes or references keeps its identity.
+        **({"reference_pool": "train"} if config.references.enabled and config.val_fraction > 0 else {}),
         "reference_groups": None if config.reference_groups is None else {
             str(k): v for k, v in sorted(config.reference_groups.items())
         },
@@ -260,6 +263,9 @@ def build_pairs(config: BuildConfig) -> BuildReport:
     pair_provenance = {k: provenance[k] for k in ("repo_id", "revision", "camera")}
     scenes = _episode_scenes(source, config, [e for e in episodes if e not in empty])
     lengths = {e: source.episode_length(e) for e in scenes}
+    # References come from training episodes only: a training pair shown a frame of a validation episode leaks
+    # it into training (and a validation pair scored with one is not what a robot gets: its training dataset).
+    reference_pool = [e for e in scenes if splits[e] == "train"]
     tasks: list[ShardTask] = []
     for episode in mine:
         name = shard_name(episode)
@@ -271,7 +277,10 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         frames = sample_frame_indices(source.episode_length(episode), config.stride, config.max_frames)
         picks = None
         if config.references.enabled:
-            picks = tuple(draw_reference(config.seed, episode, f, scenes, lengths, config.references) for f in frames)
+            picks = tuple(
+                draw_reference(config.seed, episode, f, scenes, lengths, config.references, reference_pool)
+                for f in frames
+            )
         ref_episodes = sorted({p.episode_index for p in picks or () if p.episode_index is not None})
         tasks.append(
             ShardTask(

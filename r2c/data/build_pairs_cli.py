@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
-from r2c.data.build_pairs import DEGRADATIONS, BuildConfig, build_pairs
+from r2c.data.build_pairs import DEGRADATIONS, BuildConfig, BuildReport, build_pairs
 from r2c.data.degrade_geometric import GeometricConfig
 from r2c.data.photometric import PhotometricConfig
 from r2c.data.references import ReferenceConfig
@@ -81,7 +81,34 @@ def _parser() -> argparse.ArgumentParser:
         "camera's move implies for each surface (a light at the camera over ambient light, plus a smooth "
         "residual; default %(default)s)",
     )  # fmt: skip
+    deg.add_argument(
+        "--visibility-check", action="store_true",
+        help="geometric pairs: the round trip's return pass drops the pixels a surface the virtual camera never saw "
+        "may hide, as RestorePipeline's re-render does (off by default: the stores built before it)",
+    )  # fmt: skip
     deg.add_argument("--seed", type=int, default=0, help="seed of the split and of every pair's degradation")
+    posed = parser.add_argument_group(
+        "posed views (pairs whose input is RestorePipeline's own re-render; see docs/build-pairs.md)"
+    )
+    posed.add_argument(
+        "--shift-set", type=Path, metavar="DIR",
+        help="a camera-shift set of r2c libero shifts: each shifted RGB-D view re-rendered into the nominal camera, "
+        "target the nominal view (instead of --repo-id/--root)",
+    )  # fmt: skip
+    posed.add_argument(
+        "--sweep", action="store_true",
+        help="the dataset (--root/--repo-id) is a moving RGB-D camera over a static scene with a pose per frame "
+        "(observation.camera.<name>.pose): frame i re-rendered into frame j's camera, target frame j",
+    )  # fmt: skip
+    posed.add_argument(
+        "--frame-gap", type=int, nargs=2, metavar=("LO", "HI"), default=(5, 30),
+        help="--sweep: frames between a pair's source and target, drawn per pair (default 5 30)",
+    )  # fmt: skip
+    posed.add_argument(
+        "--depth-cleaning", choices=("auto", "on", "off"), default="auto",
+        help="clean the source depth as RestorePipeline(depth_cleaning=DepthCleanConfig()) does; auto (default): "
+        "on for --sweep (real sensors), off for --shift-set (simulator depth)",
+    )  # fmt: skip
     ref = parser.add_argument_group("references (reference-guided R2C)")
     ref.add_argument(
         "--reference-shares", type=float, nargs=3, metavar=("SAME", "UNRELATED", "NONE"),
@@ -129,6 +156,8 @@ def read_reference_groups(path: Path) -> dict[int, str]:
 
 def main(argv: Sequence[str]) -> int:
     args = _parser().parse_args(list(argv))
+    if args.shift_set is not None or args.sweep:
+        return _posed_main(args)
     root = args.root if (args.root is not None or args.repo_id is not None) else DEFAULT_ROOT
     config = BuildConfig(
         out=args.out,
@@ -150,6 +179,7 @@ def main(argv: Sequence[str]) -> int:
             keep_resampling=not args.keep_target_pixels,
             interpolation=args.interpolation,
             view_shading=args.view_shading,
+            visibility_check=args.visibility_check,
         ),
         photometric=replace(PhotometricConfig(), probability=args.photometric),
         references=ReferenceConfig(not args.no_references, *(float(v) for v in args.reference_shares)),
@@ -157,6 +187,11 @@ def main(argv: Sequence[str]) -> int:
         progress=True,  # tqdm on stderr; TQDM_DISABLE=1 turns it off
     )
     report = build_pairs(config)
+    _print_report(report)
+    return 0
+
+
+def _print_report(report: BuildReport) -> None:
     rate = f" ({report.frames_per_s:.1f} frames/s of work)" if report.frames else ""
     print(
         f"build-pairs: {len(report.built)} shards built, {len(report.reused)} already done, "
@@ -171,6 +206,38 @@ def main(argv: Sequence[str]) -> int:
             f"build-pairs: {report.missing_episodes} episodes are not built yet (other --shard-index runs); "
             "the run that completes the last one writes manifest.json."
         )
+
+
+def _posed_main(args: argparse.Namespace) -> int:
+    """`r2c build-pairs --shift-set DIR` / `--sweep`: the posed-view builder (r2c.data.posed_build)."""
+    from r2c.data.posed_build import PosedConfig, build_posed_pairs
+
+    if args.shift_set is not None and (args.sweep or args.repo_id is not None or args.root is not None):
+        raise R2CError("--shift-set is a source of its own; give it without --sweep, --repo-id and --root.")
+    if args.num_shards != 1:
+        raise R2CError("posed-view builds (--shift-set, --sweep) run on one machine; leave out --num-shards.")
+    config = PosedConfig(
+        out=args.out,
+        source="shift-set" if args.shift_set is not None else "sweep",
+        shift_set=args.shift_set,
+        repo_id=args.repo_id,
+        root=args.root,
+        camera=args.camera,
+        stride=args.stride,
+        max_frames=args.max_frames,
+        size=tuple(args.size) if args.size else None,
+        val_fraction=args.val_fraction,
+        seed=args.seed,
+        workers=args.workers,
+        on_error=args.on_error,
+        frame_gap=(int(args.frame_gap[0]), int(args.frame_gap[1])),
+        depth_cleaning=args.depth_cleaning,
+        references=ReferenceConfig(not args.no_references, *(float(v) for v in args.reference_shares)),
+        reference_groups=read_reference_groups(args.reference_groups) if args.reference_groups else None,
+    )
+    if args.shift_set is not None and args.camera is not None:
+        raise R2CError("--camera does not apply to --shift-set (a shift set holds the agentview camera only).")
+    _print_report(build_posed_pairs(config))
     return 0
 
 

@@ -18,10 +18,13 @@ from r2c.data.shard_builder import ShardTask, build_shard, init_worker
 OnDone = Callable[[ShardTask, dict | None, Exception | None], None]
 
 
-def run_tasks(tasks: Sequence[ShardTask], workers: int, progress: bool, on_done: OnDone) -> tuple[float, float]:
+def run_tasks(
+    tasks: Sequence[Any], workers: int, progress: bool, on_done: OnDone, builder: Callable[..., dict] = build_shard
+) -> tuple[float, float]:
     """Run the shard tasks in-process (one worker) or in a process pool, with a frames/s progress bar.
 
-    Returns (seconds to start the workers, seconds of work once they run).
+    ``builder(task, progress=None)`` builds one task (a module-level function, so that it pickles); a task has
+    ``shard`` and ``frame_indices``. Returns (seconds to start the workers, seconds of work once they run).
     """
     from tqdm import tqdm
 
@@ -32,18 +35,18 @@ def run_tasks(tasks: Sequence[ShardTask], workers: int, progress: bool, on_done:
     try:
         if workers == 1 or len(tasks) <= 1:
             started = time.perf_counter()
-            _run_inline(tasks, bar, on_done)
+            _run_inline(tasks, bar, on_done, builder)
             return 0.0, time.perf_counter() - started
-        return _run_pool(tasks, workers, bar, on_done)
+        return _run_pool(tasks, workers, bar, on_done, builder)
     finally:
         bar.close()
 
 
-def _run_inline(tasks: Sequence[ShardTask], bar: Any, on_done: Callable) -> None:
+def _run_inline(tasks: Sequence[Any], bar: Any, on_done: Callable, builder: Callable[..., dict]) -> None:
     with single_threaded():
         for task in tasks:
             try:
-                entry = build_shard(task, progress=bar.update)
+                entry = builder(task, progress=bar.update)
             except EpisodeReadError as err:
                 on_done(task, None, err)
                 continue
@@ -91,7 +94,9 @@ def _warm_up(seconds: float) -> int:
     return os.getpid()
 
 
-def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Callable) -> tuple[float, float]:
+def _run_pool(
+    tasks: Sequence[Any], workers: int, bar: Any, on_done: Callable, builder: Callable[..., dict]
+) -> tuple[float, float]:
     started = time.perf_counter()
     ctx = pool_context()
     progress = ctx.Queue()
@@ -105,7 +110,7 @@ def _run_pool(tasks: Sequence[ShardTask], workers: int, bar: Any, on_done: Calla
         for future in [pool.submit(_warm_up, 0.05) for _ in range(workers)]:
             future.result()
         ready = time.perf_counter()
-        futures: dict[Future, ShardTask] = {pool.submit(build_shard, t): t for t in ordered}
+        futures: dict[Future, Any] = {pool.submit(builder, t): t for t in ordered}
         pending = set(futures)
         try:
             while pending:

@@ -52,6 +52,43 @@ class StoreUnion:
         return self.stores[which][index - int(self.offsets[which])]
 
 
+class ShareMix:
+    """Two sets of pairs read as one, the second making up ``share`` of it (same interface as a split of
+    :class:`PairStore`: ``len``, ``[i]``, ``manifest`` (the first set's)).
+
+    Indices below ``len(primary)`` are the primary's pairs; the ``n = round(len(primary) * share / (1 - share))``
+    indices after them map onto the secondary's pairs: evenly spread over it when it has more than n, repeated in
+    turn when fewer. A shuffling loader therefore draws a secondary pair with probability ``share``. ``share`` 1
+    is the secondary alone, 0 the primary alone.
+    """
+
+    def __init__(self, primary: PairStore | StoreUnion, secondary: PairStore | StoreUnion, share: float) -> None:
+        if not 0.0 <= share <= 1.0:
+            raise R2CError(f"data.mix_share is a share of training pairs in [0, 1], got {share}.")
+        self.primary, self.secondary, self.share = primary, secondary, float(share)
+        self.manifest = primary.manifest
+        if share >= 1.0:
+            self.n_primary, self.n_secondary = 0, len(secondary)
+        else:
+            self.n_primary = len(primary)
+            self.n_secondary = round(self.n_primary * share / (1.0 - share)) if len(secondary) else 0
+
+    def __len__(self) -> int:
+        return self.n_primary + self.n_secondary
+
+    def secondary_index(self, k: int) -> int:
+        """The secondary pair behind mixed index ``n_primary + k``."""
+        size = len(self.secondary)
+        return k % size if self.n_secondary >= size else (k * size) // self.n_secondary
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        if not 0 <= index < len(self):
+            raise IndexError(f"pair index {index} out of range for {len(self)} pairs")
+        if index < self.n_primary:
+            return self.primary[index]
+        return self.secondary[self.secondary_index(index - self.n_primary)]
+
+
 def open_split(root: str | list[str], split: str, references: bool = True) -> PairStore | StoreUnion:
     """One split of the store ``root``, or of several stores read as one (a list of folders); ``references``
     False skips reading the pairs' reference images."""
@@ -77,8 +114,8 @@ class PairDataset(Dataset):
     """
 
     def __init__(
-        self, store: PairStore | StoreUnion, crop: int | None = None, hflip: bool = False, vflip: bool = False,
-        shading: bool = False,
+        self, store: PairStore | StoreUnion | ShareMix, crop: int | None = None, hflip: bool = False,
+        vflip: bool = False, shading: bool = False,
     ) -> None:
         self.store = store
         self.shading = shading
@@ -134,6 +171,12 @@ class R2CDataModule(L.LightningDataModule):
         shading: give each input whose reference passes the agreement gate the reference's shading first
             (:func:`r2c.runtime.shading.correct_shading`), as ``RestorePipeline`` does for reference-guided models;
             off by default so recipes before it train as they did.
+        mix_root: a second pair store (or a list of them), e.g. posed-view pairs of real re-renders
+            (``r2c build-pairs --shift-set`` / ``--sweep``), mixed into the training pairs of ``root`` by
+            ``mix_share``; None (default): ``root``'s pairs alone.
+        mix_share: share of training pairs drawn from ``mix_root`` (:class:`ShareMix`), in [0, 1]: 0 (default)
+            trains on ``root`` alone (the demo-frame pairs), 1 on ``mix_root`` alone. Validation stays on
+            ``root``'s val pairs, except at 1 (``mix_root``'s): judge runs on camera-shift views (``r2c eval``).
     """
 
     def __init__(
@@ -148,8 +191,14 @@ class R2CDataModule(L.LightningDataModule):
         max_val_pairs: int | None = None,
         references: bool = True,
         shading: bool = False,
+        mix_root: str | list[str] | None = None,
+        mix_share: float = 0.0,
     ) -> None:
         super().__init__()
+        if not 0.0 <= mix_share <= 1.0:
+            raise R2CError(f"data.mix_share is a share of training pairs in [0, 1], got {mix_share}.")
+        if mix_share > 0 and mix_root is None:
+            raise R2CError(f"data.mix_share={mix_share} needs data.mix_root, the pair store to mix in.")
         if crop_size < 8 or batch_size < 1 or val_batch_size < 1 or num_workers < 0 or (max_val_pairs or 1) < 1:
             raise R2CError("data.crop_size must be >= 8, batch sizes and max_val_pairs >= 1 and num_workers >= 0.")
         self.save_hyperparameters()
@@ -163,6 +212,8 @@ class R2CDataModule(L.LightningDataModule):
         self.max_val_pairs = max_val_pairs
         self.references = references
         self.shading = shading
+        self.mix_root = mix_root
+        self.mix_share = float(mix_share)
         self.train_set: PairDataset | None = None
         self.val_set: torch.utils.data.Dataset | None = None
 
@@ -170,17 +221,32 @@ class R2CDataModule(L.LightningDataModule):
         """Open the store and check both splits; raises R2CError (missing, incomplete or empty store)."""
         if self.train_set is not None:
             return
-        train = open_split(self.root, "train", self.references)
+        mixing = self.mix_root is not None and self.mix_share > 0
+        train: PairStore | StoreUnion | ShareMix = open_split(self.root, "train", self.references)
         val = open_split(self.root, "val", self.references)
-        for split, pairs in (("train", train), ("val", val)):
+        checks = [(self.root, "train", train), (self.root, "val", val)]
+        if mixing:
+            assert self.mix_root is not None
+            mix_train = open_split(self.mix_root, "train", self.references)
+            checks.append((self.mix_root, "train", mix_train))
+            if self.mix_share >= 1.0:
+                val = open_split(self.mix_root, "val", self.references)
+                checks = [(self.mix_root, "train", mix_train), (self.mix_root, "val", val)]
+        for root, split, pairs in checks:
             if len(pairs) == 0:  # say why, from the manifest (the fix depends on it)
-                m = train.manifest
+                m = pairs.manifest
                 why = empty_split_reason(m.get("shards", []), m.get("skipped") or [], m.get("build") or {}, split)
                 what, fix = why or ("its shards hold no pairs", "r2c build-pairs")
                 word = "training" if split == "train" else "validation"
                 raise R2CError(
-                    f"pair store {self.root} has no {word} pairs: {what}; rebuild it (r2c build-pairs) with {fix}."
+                    f"pair store {root} has no {word} pairs: {what}; rebuild it (r2c build-pairs) with {fix}."
                 )
+        if mixing:
+            sizes = {s[0]["input"].shape[:2] for s in (train, mix_train)}
+            if len(sizes) > 1:
+                raise R2CError(f"data.root and data.mix_root hold frames of different sizes {sorted(sizes)}; "
+                               "rebuild them at one size (--size H W).")  # fmt: skip
+            train = ShareMix(train, mix_train, self.mix_share)
         h, w = train[0]["input"].shape[:2]
         if self.crop_size > min(h, w):
             rank_zero_warn(f"data.crop_size={self.crop_size} exceeds the {h}x{w} frames; training on whole frames.")

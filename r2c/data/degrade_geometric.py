@@ -9,7 +9,8 @@ the virtual camera did not see), cracks (where it saw the scene from farther or 
 regions, in the pixel grid of G0. Missing pixels are black. By default the surviving pixels keep what the round
 trip made of them (``keep_resampling``): nearest-pixel resampling twice, crack-closing copies of neighbours and
 the small misalignments of two reprojections, which is what the runtime's valid pixels carry too (with
-``interpolation="bilinear"`` both passes read colours at sub-pixel positions, as ``RestorePipeline`` does). With
+``interpolation="bilinear"`` both passes read colours at sub-pixel positions, as ``RestorePipeline`` does; with
+``visibility_check`` the return pass also drops what an unseen surface may hide, as the runtime does). With
 ``keep_resampling=False`` they are copies of G0 (0.1.0's pairs, kept for the ablation). With
 ``depth_noise`` > 0 the frame's depth is first corrupted like a real RGB-D sensor's (:mod:`r2c.data.depth_noise`),
 so the pairs also show what noisy depth does to a re-render (the target stays the clean G0).
@@ -45,6 +46,10 @@ class GeometricConfig:
     # Probability that a damaged pair's valid pixels get the brightness change the virtual camera's move implies
     # (r2c.data.view_shading); 0 = off, the stores built before it.
     view_shading: float = 0.0
+    # The return pass (virtual camera -> G0's camera, the runtime's re-render direction) drops to holes the pixels
+    # a surface the virtual camera never saw may hide (reproject's visibility check, r2c.runtime.visibility), as
+    # RestorePipeline does; False (the default) keeps stores built before it byte-identical.
+    visibility_check: bool = False
 
 
 def valid_depth(depth: np.ndarray) -> np.ndarray:
@@ -146,7 +151,8 @@ def degrade_geometric(
         "interpolation": config.interpolation,
     }
     there = reproject(image, depth, k, k, virtual_cam, (h, w), **options)
-    back = reproject(there.image, there.depth, k, k, cam_virtual, (h, w), **options)
+    back = reproject(there.image, there.depth, k, k, cam_virtual, (h, w), **options,
+                     visibility_check=config.visibility_check)
     mask = ~back.valid
     degraded = back.image.copy() if config.keep_resampling else image.copy()
     degraded[mask] = 0
@@ -165,9 +171,12 @@ def degrade_geometric(
 
 
 def config_record(config: GeometricConfig) -> dict[str, Any]:
-    """The configuration as a JSON-serialisable dict (``depth_noise`` and ``view_shading`` only when on,
-    ``interpolation`` only when not "nearest", so stores built before they existed keep their identity)."""
+    """The configuration as a JSON-serialisable dict (``depth_noise``, ``view_shading`` and ``visibility_check``
+    only when on, ``interpolation`` only when not "nearest", so stores built before they existed keep their
+    identity)."""
     record = asdict(config)
+    if not config.visibility_check:
+        record.pop("visibility_check")
     if not config.depth_noise:
         record.pop("depth_noise")
     if config.interpolation == "nearest":

@@ -9,7 +9,7 @@ the model learns when to ignore it. Every choice is a pure function of (seed, ep
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -66,19 +66,24 @@ def draw_reference(
     episode_scenes: Mapping[int, str],
     episode_lengths: Mapping[int, int],
     config: ReferenceConfig,
+    pool: Collection[int] | None = None,
 ) -> ReferencePick:
     """Draw the reference of pair (episode, frame).
 
-    episode_scenes: scene label of every usable episode (the candidates); episode_lengths: their frame counts.
-    The drawn kind falls back (same-scene -> unrelated -> none) when no candidate of that kind exists.
+    episode_scenes: scene label of every usable episode (the pair's own and the candidates); episode_lengths:
+    their frame counts. pool: the episodes a reference may come from (``r2c build-pairs`` passes the training
+    episodes, so that no pair, least of all a training pair, is shown a frame of a validation episode); None =
+    every episode of ``episode_scenes``. The drawn kind falls back (same-scene -> unrelated -> none) when no
+    candidate of that kind exists.
     """
     rng = pair_rng(seed, episode_index, frame_index, STREAM_REFERENCE)
     u = float(rng.random())
     requested = "same-scene" if u < config.same_scene else "unrelated" if u < config.same_scene + config.unrelated \
         else "none"
     scene = episode_scenes.get(episode_index)
-    same = [e for e in sorted(episode_scenes) if episode_scenes[e] == scene and e != episode_index]
-    other = [e for e in sorted(episode_scenes) if episode_scenes[e] != scene]
+    candidates = sorted(episode_scenes if pool is None else set(pool) & set(episode_scenes))
+    same = [e for e in candidates if episode_scenes[e] == scene and e != episode_index]
+    other = [e for e in candidates if episode_scenes[e] != scene]
     kind = requested
     if kind == "same-scene" and not same:
         kind = "unrelated"
