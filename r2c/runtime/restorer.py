@@ -10,6 +10,11 @@ Threads (ONNX Runtime session options):
   cores than the machine has (e.g. 1-2) so the two do not fight over them.
 - ``inter_op_threads`` (default 1) runs independent graph branches in parallel; NAFNet is one chain, so more
   than 1 only adds overhead. The session runs in sequential execution mode.
+
+Execution provider: by default the CUDA execution provider when the installed ONNX Runtime has it
+(``onnxruntime.get_available_providers()``, e.g. the ``onnxruntime-gpu`` wheel), the CPU provider otherwise;
+``Restorer.provider`` reports the one the session really runs on (ONNX Runtime falls back to the CPU when CUDA
+cannot start). ``providers=[...]`` chooses explicitly.
 """
 
 from __future__ import annotations
@@ -27,6 +32,16 @@ from r2c.errors import R2CError
 
 METADATA_KEY = "r2c"
 KNOWN_INPUTS = ("image", "valid", "reference")
+CUDA_PROVIDER = "CUDAExecutionProvider"
+CPU_PROVIDER = "CPUExecutionProvider"
+
+
+def default_providers() -> list[str]:
+    """The execution providers a Restorer uses when given none: CUDA (then the CPU for what CUDA lacks) when the
+    installed ONNX Runtime has the CUDA provider, else the CPU provider alone."""
+    import onnxruntime as ort
+
+    return [CUDA_PROVIDER, CPU_PROVIDER] if CUDA_PROVIDER in ort.get_available_providers() else [CPU_PROVIDER]
 
 
 @dataclass(frozen=True)
@@ -37,7 +52,8 @@ class ModelInfo:
     padding_multiple: the graph needs H and W to be multiples of this unless ``pads_internally``.
     pads_internally: the graph zero-pads to ``padding_multiple`` and crops back itself (r2c's NAFNet does).
     preset: NAFNet preset name, or None for a custom architecture.
-    precision: "fp32" or "fp16" (the weights and activations inside; the graph's inputs stay float32).
+    precision: "fp32", "fp16" or "int8" (the weights and activations inside; the graph's inputs stay float32;
+        an "int8" graph, from ``r2c export optimize --quantize int8``, quantises its convolutions).
     raw: the whole metadata dict (r2c version, config, recipe, training data provenance, export checks).
     inputs: what the model takes, among "image", "valid", "reference" (models exported before conditioning
         existed take the image only). input_names: the graph input of each. optional_inputs: inputs that may be
@@ -99,7 +115,8 @@ class Restorer:
         onnx_path: the .onnx file written by ``r2c export onnx``.
         threads: ONNX Runtime intra-op threads; None = its default (one per physical core).
         inter_op_threads: ONNX Runtime inter-op threads (1 is right for NAFNet's single chain).
-        providers: ONNX Runtime execution providers; None = CPU.
+        providers: ONNX Runtime execution providers, in order of preference; None = :func:`default_providers`
+            (CUDA when ONNX Runtime has it, else CPU). ``provider`` reports the one the session runs on.
 
     ``restore(image)`` and ``restore_batch(images)`` are safe to call from one thread at a time per Restorer
     (ONNX Runtime sessions allow concurrent ``run`` calls, but the point is latency, not throughput).
@@ -131,7 +148,7 @@ class Restorer:
         options.log_severity_level = 3  # errors only: ORT's warnings go to stderr on every load otherwise
         try:
             self.session = ort.InferenceSession(
-                str(path), sess_options=options, providers=list(providers or ["CPUExecutionProvider"])
+                str(path), sess_options=options, providers=list(providers or default_providers())
             )
         except Exception as err:  # ORT raises its own exception types (InvalidProtobuf, Fail, ...)
             raise R2CError(f"ONNX Runtime cannot load {path}: {str(err).splitlines()[0][:300]}") from err
@@ -150,6 +167,7 @@ class Restorer:
         image_input = next(i for i in inputs if i.name == self.info.input_names["image"])
         self._dtype = np.float16 if image_input.type == "tensor(float16)" else np.float32
         self.threads = threads
+        self.provider: str = self.session.get_providers()[0]  # what runs the graph, e.g. "CPUExecutionProvider"
 
     @property
     def inputs(self) -> tuple[str, ...]:
@@ -248,6 +266,22 @@ class Restorer:
             if n > 1:  # a static graph takes a batch of one
                 return np.concatenate([self._run(batch[i : i + 1], *(c[i : i + 1] for c in conditioning))
                                        for i in range(n)])
+        (y,) = self.session.run([self._output], self._feeds(batch, *conditioning))
+        return self._to_uint8(y, h, w)
+
+    def feeds(
+        self, image: np.ndarray, valid: np.ndarray | None = None, reference: np.ndarray | None = None
+    ) -> dict[str, np.ndarray]:
+        """What :meth:`restore` gives ONNX Runtime for one image: graph input name -> float (1, C, H', W') array
+        (the graph's dtype; H', W' padded to the padding multiple when the graph does not pad itself). Same
+        arguments as :meth:`restore`; used to calibrate a quantised model on the inputs it will really get."""
+        _check_image(image, "image")
+        conditioning = self._conditioning(image.shape[:2], valid, reference)
+        return self._feeds(image[None], *(c[None] for c in conditioning))
+
+    def _feeds(self, batch: np.ndarray, *conditioning: np.ndarray) -> dict[str, np.ndarray]:
+        """uint8 (N, H, W, 3) [+ float32 (N, C, H, W) conditioning in graph order] -> the graph's feeds."""
+        n, h, w, _ = batch.shape
         low, high = self.info.input_range
         scale = (high - low) / 255.0
         x = np.empty((n, 3, h, w), np.float32)
@@ -263,14 +297,19 @@ class Restorer:
         if self._dtype != np.float32:
             arrays = [a.astype(self._dtype) for a in arrays]
         names = [self.info.input_names[name] for name in self.info.inputs]
-        (y,) = self.session.run([self._output], dict(zip(names, arrays, strict=True)))
+        return dict(zip(names, arrays, strict=True))
+
+    def _to_uint8(self, y: np.ndarray, h: int, w: int) -> np.ndarray:
+        """The graph's float (N, 3, H', W') output -> uint8 (N, h, w, 3), cropped, rounded and clamped."""
+        low, high = self.info.input_range
+        scale = (high - low) / 255.0
         y = np.asarray(y, dtype=np.float32)[:, :, :h, :w]
         # Back to [0, 255], rounded to the nearest integer and clamped (the network's output is not clamped).
         y -= np.float32(low)
         y *= np.float32(1.0 / scale)
         y += np.float32(0.5)
         np.clip(y, 0.0, 255.0, out=y)
-        return np.ascontiguousarray(y.transpose(0, 2, 3, 1)).astype(np.uint8)
+        return y.transpose(0, 2, 3, 1).astype(np.uint8, order="C")  # one copy: cast and NHWC layout at once
 
 
 CHANNELS = {"image": 3, "valid": 1, "reference": 3}  # the channels of each input, as the Restorer feeds them
