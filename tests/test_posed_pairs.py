@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
@@ -51,7 +52,7 @@ def write_shift_set(root: Path, scenes: list[tuple[str, int, int]], size: tuple[
         (folder / "nominal_rgb.png").write_bytes(encode_png(rgb))
         (folder / "nominal_depth.png").write_bytes(encode_depth_png(depth))
         refs = []
-        for k, ref_state in enumerate((k for k in (state - 1, 50 + i))):
+        for k, ref_state in enumerate((state - 1, 50 + i)):
             name = f"reference_{k}_rgb.png"
             (folder / name).write_bytes(encode_png(np.full((*size, 3), 10 * i + k + 1, np.uint8)))
             refs.append({"file": name, "init_state": ref_state, "seed": k})
@@ -297,7 +298,9 @@ def test_sweep_bad_input(sweep: Path, tmp_path: Path) -> None:
 
 # Mixing by a share ---------------------------------------------------------------------------------------------
 class _Split(list):
-    manifest: dict = {}
+    """A split stand-in: a list of pairs with a manifest."""
+
+    manifest: ClassVar[dict] = {}
 
 
 def test_share_mix_draws_the_share() -> None:
@@ -328,7 +331,7 @@ def test_datamodule_mixes_posed_pairs(shift_set: Path, tmp_path: Path) -> None:
     assert len(dm.train_set) == 2 * n_train
     assert dm.train_set[len(dm.train_set) - 1]["input"].shape == (3, 16, 16)
     assert len(R2CDataModule(root=str(posed), crop_size=16, num_workers=0).hparams) > 0  # default: no mixing
-    with pytest.raises(R2CError, match="needs data.mix_root"):
+    with pytest.raises(R2CError, match=r"needs data\.mix_root"):
         R2CDataModule(root=str(posed), mix_share=0.3)
     with pytest.raises(R2CError, match=r"in \[0, 1\]"):
         R2CDataModule(root=str(posed), mix_root=str(other), mix_share=1.5)
