@@ -37,6 +37,11 @@ def test_env_type_is_registered_with_lerobot_and_refuses_unknown_views() -> None
         R2CLiberoEnvConfig(task="libero_object", view="blurred")
     with pytest.raises(R2CError, match=r"unknown --env\.pose"):
         R2CLiberoEnvConfig(task="libero_object", pose="guessed")
+    # `--env.pose=true` on lerobot-eval's command line reaches the config as YAML's boolean.
+    assert R2CLiberoEnvConfig(task="libero_object", pose=True).pose == "true"  # type: ignore[arg-type]
+    assert R2CLiberoEnvConfig(task="libero_object", pose="True").pose == "true"
+    with pytest.raises(R2CError, match=r"unknown --env\.pose"):
+        R2CLiberoEnvConfig(task="libero_object", pose=False)  # type: ignore[arg-type]
 
 
 def test_plugin_distribution_registers_the_env_type_in_a_fresh_process() -> None:

@@ -60,6 +60,8 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
         super().__post_init__()
         if self.view not in VIEWS:
             raise R2CError(f"unknown --env.view '{self.view}'; choose one of: {', '.join(VIEWS)}.")
+        # `--env.pose=true` arrives as YAML's boolean true (and draccus may hand it on as the string "True").
+        self.pose = str(self.pose).lower()
         if self.pose not in POSES:
             raise R2CError(f"unknown --env.pose '{self.pose}'; choose one of: {', '.join(POSES)}.")
 
