@@ -149,7 +149,7 @@ def test_lerobot_eval_runs_a_libero_policy_under_a_moved_camera_with_r2c(tmp_pat
     cmd = [
         str(Path(sys.executable).with_name("lerobot-eval")), f"--policy.path={policy}", "--policy.device=cpu",
         "--env.type=r2c_libero", "--env.task=libero_object", "--env.task_ids=[0]", "--env.shift=0.3",
-        "--env.view=r2c-ref", "--env.observation_height=64", "--env.observation_width=64",
+        "--env.view=r2c-ref", "--env.pose=true", "--env.observation_height=64", "--env.observation_width=64",
         "--env.episode_length=4", "--eval.n_episodes=1", "--eval.batch_size=1", f"--output_dir={out}",
     ]  # fmt: skip
     run = subprocess.run(cmd, capture_output=True, text=True, env=_lerobot_eval_env(), cwd=ROOT, timeout=900)
