@@ -1,0 +1,48 @@
+# recipes/fast-ref.yaml with a quarter of the training pairs from posed-view pairs: RestorePipeline's own
+# re-renders of moved-camera views of the training tasks (docs/build-pairs.md, "Pairs from posed views"):
+#   r2c libero shifts --out datasets/shifts-train-s20 --suites libero_object libero_goal --tasks 0-7 \
+#       --init-states 20-39 --scenes 40 --families shift orbit distance yawpitch \
+#       --displacements 0.1 0.2 0.3 0.5 0.7 0.9 --positions 2 --size 224 224 --seed 21 --references 2
+#   r2c build-pairs --shift-set datasets/shifts-train-s20 --out datasets/posed224-s20 --workers 2 --seed 0
+# --data.mix_share=1.0 trains on the posed-view pairs alone, 0.0 on the demo-frame pairs alone (the ablation).
+name: fast-ref-mixed
+log: auto
+seed_everything: 0
+threads: 1
+trainer:
+  accelerator: auto
+  devices: 1
+  max_steps: 6000
+  val_check_interval: 2000
+  check_val_every_n_epoch: null
+  num_sanity_val_steps: 1
+  log_every_n_steps: 50
+  gradient_clip_val: 0.01
+  gradient_clip_algorithm: norm
+  enable_progress_bar: false
+model:
+  net: r2c-fast-ref
+  lambda_pix: 1.0
+  lambda_col: 0.5
+  rho: 0.5
+  lambda_per: 0.0
+  lambda_ssim: 0.5
+  lr: 1.0e-3
+  betas: [0.9, 0.9]
+  weight_decay: 0.0
+  lr_min: 1.0e-7
+  grid_images: 6
+data:
+  root: [datasets/pairs224-a-shade-s0, datasets/pairs224-a-shade-s1, datasets/pairs224-a-shade-s2,
+         datasets/pairs224-a-shade-s3, datasets/pairs224-b-shade-s0, datasets/pairs224-b-shade-s1,
+         datasets/pairs224-b-shade-s2, datasets/pairs224-b-shade-s3]
+  mix_root: datasets/posed224-s20   # r2c build-pairs --shift-set (224x224, as data.root)
+  mix_share: 0.25                   # a quarter of the training pairs are real re-renders
+  crop_size: 128
+  batch_size: 8
+  val_batch_size: 8
+  num_workers: 1
+  hflip: true
+  vflip: false
+  max_val_pairs: 64
+  shading: true
