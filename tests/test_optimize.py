@@ -199,3 +199,21 @@ def test_cuda_outputs_agree_with_cpu(ref_model: Path, optimized: Path) -> None:
         feeds = cpu.feeds(image, valid=valid, reference=reference)
         (a,), (b,) = cpu.session.run(None, feeds), gpu.session.run(None, feeds)
         assert np.abs(a - b).max() <= 1e-3
+
+
+def test_bench_pipeline_compares_two_models_in_one_run(ref_model: Path, optimized: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    flags = ["--size", "32", "--repeats", "2", "--threads", "1", "--json", str(out)]
+    assert main(["bench", "pipeline", "--onnx", str(ref_model), "--compare", str(optimized), *flags]) == 0
+    result = json.loads(out.read_text())
+    assert result["model"] == ref_model.name and result["compare"]["model"] == optimized.name
+    assert result["provider"] == result["compare"]["provider"] == CPU_PROVIDER
+    assert set(result["ratio"]) == {"reproject", "restore", "total"}
+    assert all(r > 0 for r in result["ratio"].values())
+
+
+def test_bench_pipeline_refuses_a_missing_model(ref_model: Path, tmp_path: Path, capsys) -> None:
+    missing = tmp_path / "missing.onnx"
+    assert main(["bench", "pipeline", "--onnx", str(ref_model), "--compare", str(missing), "--repeats", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--compare" in err and "Traceback" not in err

@@ -4,7 +4,11 @@ A synthetic RGB-D scene (see ``r2c bench reproject``) is seen by a shifted camer
 training view with ``RestorePipeline.step``; the stage latencies come from the step's own timers.
 Target for the lightweight preset (r2c-fast): re-render + restore at 224x224 under 30 ms median on a 2-core CPU.
 
-    r2c bench pipeline [--onnx FILE | --preset r2c-fast] [--size 224] [--repeats 50] [--threads 2] [--json FILE]
+    r2c bench pipeline [--onnx FILE | --preset r2c-fast] [--compare FILE] [--size 224] [--repeats 50]
+                       [--threads 2] [--json FILE]
+
+``--compare FILE`` times a second model in the same run, its steps interleaved with the first's, and prints the
+ratio of the medians: on a loaded machine only such a same-run ratio compares two models fairly.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ def _model(preset: str, workdir: Path) -> Path:
     return path
 
 
-def run(onnx: Path, size: int, repeats: int, threads: int, pose: str) -> dict[str, Any]:
+def _pipeline(onnx: Path, size: int, threads: int, pose: str) -> tuple[Any, np.ndarray, np.ndarray]:
     from r2c.runtime import Calibration, RestorePipeline
 
     rgb, depth, k = synthetic_scene(size, size)
@@ -44,29 +48,59 @@ def run(onnx: Path, size: int, repeats: int, threads: int, pose: str) -> dict[st
         pipe.set_reference(rgb)  # the unshifted view stands in for a training-camera frame (same cost)
     for _ in range(3):
         pipe.step(rgb, depth)
-    stages: dict[str, list[float]] = {"reproject": [], "restore": [], "total": []}
+    return pipe, rgb, depth
+
+
+def run(onnx: Path, size: int, repeats: int, threads: int, pose: str, compare: Path | None = None) -> dict[str, Any]:
+    """Median and p90 stage latencies (ms) of ``repeats`` pipeline steps; with ``compare``, the same for that
+    model, its steps interleaved with ``onnx``'s, under ``"compare"`` (with ``"ratio"``: compare / onnx medians)."""
+    models = [onnx] if compare is None else [onnx, compare]
+    runs = [_pipeline(m, size, threads, pose) for m in models]
+    stages: list[dict[str, list[float]]] = [{"reproject": [], "restore": [], "total": []} for _ in models]
     for _ in range(repeats):
-        result = pipe.step(rgb, depth)
-        for name, ms in result.latency_ms.items():
-            stages[name].append(ms)
-    return {
-        "model": str(onnx.name),
-        "preset": pipe.restorer.info.preset,
-        "inputs": list(pipe.restorer.inputs),
-        "size": size,
-        "pose": pose,
-        "threads": threads,
-        "stages": {
-            name: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90))}
-            for name, v in stages.items()
-        },
-    }
+        for (pipe, rgb, depth), times in zip(runs, stages, strict=True):
+            for name, ms in pipe.step(rgb, depth).latency_ms.items():
+                times[name].append(ms)
+    results = []
+    for model, (pipe, _, _), times in zip(models, runs, stages, strict=True):
+        results.append({
+            "model": str(model.name),
+            "preset": pipe.restorer.info.preset,
+            "precision": pipe.restorer.info.precision,
+            "provider": pipe.restorer.provider,
+            "inputs": list(pipe.restorer.inputs),
+            "size": size,
+            "pose": pose,
+            "threads": threads,
+            "stages": {
+                name: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90))}
+                for name, v in times.items()
+            },
+        })  # fmt: skip
+    result = results[0]
+    if compare is not None:
+        result["compare"] = results[1]
+        result["ratio"] = {
+            name: results[1]["stages"][name]["median_ms"] / max(t["median_ms"], 1e-9)
+            for name, t in result["stages"].items()
+        }
+    return result
+
+
+def _print(result: dict[str, Any]) -> None:
+    print(
+        f"{result['model']} ({result['preset']}, {result['precision']}) at {result['size']}x{result['size']}, "
+        f"pose '{result['pose']}', {result['threads']} ORT threads, {result['provider']}:"
+    )
+    for name, t in result["stages"].items():
+        print(f"  {name:>9}: median {t['median_ms']:6.1f} ms   p90 {t['p90_ms']:6.1f} ms")
 
 
 def main(argv: Sequence[str]) -> int:
     parser = argparse.ArgumentParser(prog="r2c bench pipeline", description=__doc__.split("\n\n")[0])
     parser.add_argument("--onnx", type=Path, help="exported model (default: --preset with random weights)")
     parser.add_argument("--preset", default="r2c-fast", help="preset to export when --onnx is not given")
+    parser.add_argument("--compare", type=Path, help="a second model, timed in the same run (steps interleaved)")
     parser.add_argument("--size", type=int, default=224, help="square view size in pixels (default 224)")
     parser.add_argument("--pose", choices=sorted(POSES), default="shift")
     parser.add_argument("--repeats", type=int, default=50)
@@ -76,14 +110,20 @@ def main(argv: Sequence[str]) -> int:
     check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
     if args.size < 8 or args.repeats < 1 or args.threads < 1:
         raise R2CError("--size must be >= 8 and --repeats, --threads positive.")
+    for path, flag in ((args.onnx, "--onnx"), (args.compare, "--compare")):
+        if path is not None and not path.is_file():
+            raise R2CError(f"{flag} {path} is not a file; give an .onnx model (r2c export onnx writes one).")
     if args.onnx is not None:
-        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose)
+        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, args.compare)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            result = run(_model(args.preset, Path(tmp)), args.size, args.repeats, args.threads, args.pose)
-    print(f"{result['preset']} at {args.size}x{args.size}, pose '{args.pose}', {args.threads} ORT threads:")
-    for name, t in result["stages"].items():
-        print(f"  {name:>9}: median {t['median_ms']:6.1f} ms   p90 {t['p90_ms']:6.1f} ms")
+            model = _model(args.preset, Path(tmp))
+            result = run(model, args.size, args.repeats, args.threads, args.pose, args.compare)
+    _print(result)
+    if "compare" in result:
+        _print(result["compare"])
+        ratios = ", ".join(f"{name} {r:.2f}" for name, r in result["ratio"].items())
+        print(f"ratio of medians ({result['compare']['model']} / {result['model']}, same run): {ratios}")
     if args.json:
         atomic_write_json(args.json, result)
     return 0
