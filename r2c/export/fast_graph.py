@@ -7,11 +7,17 @@ where this small network is bound by memory traffic and per-op overhead rather t
 - each LayerNorm2d's affine (weight, bias) is folded into the 1x1 convolution after it (``conv1``, ``conv4``),
   and ``beta``/``gamma`` into the 1x1 convolution before them (``conv3``, ``conv5``): two elementwise passes
   fewer per normalisation and per residual;
+- each LayerNorm2d is computed as channel means of the NCHW tensor (``x - mean``, times the reciprocal square
+  root of the mean square plus eps), which ONNX Runtime runs faster than ``LayerNormalization`` between two
+  transposes for these small channel counts (the export of ``r2c export onnx`` keeps the standard op);
 - each SimpleGate's two halves come from two convolutions of half the width (``conv1`` and the depthwise
   ``conv2``, ``conv4``), so no ``Slice`` copies the halves out of one tensor;
 - each up-sampling (1x1 convolution + PixelShuffle(2)) is one ``ConvTranspose`` of kernel 2, stride 2;
 - with ``pixel_unshuffle`` s > 1, the pixel-unshuffle of every input followed by ``intro`` (k x k) is one
-  convolution of kernel s*k and stride s on the full-resolution inputs: no transposes of the inputs.
+  convolution of kernel s*k and stride s on the full-resolution inputs: no transposes of the inputs, and the
+  global residual is added after the final pixel-shuffle, at full resolution;
+- the in-graph hole fill (push-pull and reference composite) blends as ``b + m * (a - b)``: one pass fewer per
+  blend than ``m * a + (1 - m) * b``.
 
 The parameters keep no official names (they are re-arranged), so such a graph is for running, not for a warm
 start: ``r2c.train.init_weights`` reads the float model it came from.
@@ -28,7 +34,15 @@ from torch import nn
 
 from r2c.model.nafnet import NAFBlock, NAFNet
 
-REWRITES = ("fold-affine", "split-gates", "transposed-ups", "strided-intro")
+REWRITES = (
+    "fold-affine",
+    "split-gates",
+    "channel-mean-layernorm",
+    "transposed-ups",
+    "strided-intro",
+    "full-res-residual",
+    "fewer-pass-fill",
+)
 
 
 def _pre_affine(conv: nn.Conv2d, weight: torch.Tensor, bias: torch.Tensor) -> nn.Conv2d:
@@ -68,15 +82,16 @@ def _half(conv: nn.Conv2d, part: int) -> nn.Conv2d:
 
 
 class _LayerNormNoAffine(nn.Module):
-    """Normalisation over the channels of each pixel of (N, C, H, W) float, eps as NAFNet's, no weight/bias."""
+    """Normalisation over the channels of each pixel of (N, C, H, W) float (biased variance, NAFNet's eps), no
+    weight/bias, as channel means in NCHW: no transposes to and from channels-last around it."""
 
     def __init__(self, channels: int, eps: float) -> None:
         super().__init__()
         self.channels, self.eps = int(channels), float(eps)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = F.layer_norm(x.permute(0, 2, 3, 1), (self.channels,), None, None, self.eps)
-        return y.permute(0, 3, 1, 2)
+        d = x - x.mean(dim=1, keepdim=True)
+        return d * torch.rsqrt((d * d).mean(dim=1, keepdim=True) + self.eps)
 
 
 class _FastBlock(nn.Module):
@@ -164,12 +179,9 @@ class FastNAFNet(nn.Module):
         net = self.base
         h, w = inp.shape[-2:]
         s = self.config.pixel_unshuffle
-        base, extras = net._condition(net._pad(inp), valid, reference)
-        x_in = F.pixel_unshuffle(base, s) if s > 1 else base
-        if s > 1:
-            x = self.intro(torch.cat([base, *extras], dim=1) if extras else base)
-        else:
-            x = self.intro(torch.cat([x_in, *extras], dim=1) if extras else x_in)
+        base, extras = _condition(net, net._pad(inp), valid, reference)
+        # With s > 1 ``intro`` is the strided convolution of the full-resolution inputs (see _strided_intro).
+        x = self.intro(torch.cat([base, *extras], dim=1) if extras else base)
         skips = []
         for encoder, down in zip(self.encoders, net.downs, strict=True):
             x = encoder(x)
@@ -178,10 +190,50 @@ class FastNAFNet(nn.Module):
         x = self.middle_blks(x)
         for decoder, up, skip in zip(self.decoders, self.ups, reversed(skips), strict=True):
             x = decoder(up(x) + skip)
-        x = net.ending(x) + x_in
-        if s > 1:
-            x = F.pixel_shuffle(x, s)
+        x = net.ending(x)
+        # The global residual added after the pixel-shuffle, at full resolution: the same sums, and no
+        # pixel-unshuffle (a transpose) of the input just for the residual.
+        x = (F.pixel_shuffle(x, s) if s > 1 else x) + base
         return x[:, :, :h, :w]
+
+
+def _blend(mask: torch.Tensor, inside: torch.Tensor, outside: torch.Tensor) -> torch.Tensor:
+    """``mask * inside + (1 - mask) * outside`` in three elementwise passes instead of four."""
+    return outside + mask * (inside - outside)
+
+
+def _push_pull(image: torch.Tensor, valid: torch.Tensor, levels: int) -> torch.Tensor:
+    """:func:`r2c.model.nafnet.push_pull_fill` with its per-level blend in fewer passes (same values)."""
+    pyramid = [(image * valid, valid)]
+    for _ in range(levels):
+        pyramid.append((F.avg_pool2d(pyramid[-1][0], 2), F.avg_pool2d(pyramid[-1][1], 2)))
+    weighted, weight = pyramid[-1]
+    mean = weighted.sum(dim=(2, 3), keepdim=True) / weight.sum(dim=(2, 3), keepdim=True).clamp_min(1e-6)
+    fill = mean.expand_as(weighted)
+    for i, (weighted, weight) in enumerate(reversed(pyramid)):
+        if i:
+            fill = F.interpolate(fill, scale_factor=2.0, mode="nearest")
+        known = (weight > 1e-6).to(weighted.dtype)
+        fill = _blend(known, weighted / weight.clamp_min(1e-6), fill)
+    return fill
+
+
+def _condition(
+    net: NAFNet, image: torch.Tensor, valid: torch.Tensor | None, reference: torch.Tensor | None
+) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    """``NAFNet._condition`` (the in-graph hole fill) with its blends in fewer passes; ``image`` is padded."""
+    wanted = net.config.inputs
+    if "valid" not in wanted:
+        return image, []
+    if valid is None:
+        return net._condition(image, valid, reference)  # raises the model's own error
+    valid = net._pad(valid.to(image.dtype))
+    fill = _push_pull(image, valid, net.fill_levels)
+    if "reference" not in wanted:
+        return _blend(valid, image, fill), [valid]
+    ref = torch.zeros_like(image) if reference is None else net._pad(reference.to(image.dtype))
+    has_ref = (ref.flatten(1).amax(dim=1) > 0).to(image.dtype).view(-1, 1, 1, 1)
+    return _blend(valid, image, _blend(has_ref, ref, fill)), [valid, ref]
 
 
 def fast_inference_net(net: Any) -> FastNAFNet:
