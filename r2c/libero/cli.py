@@ -13,6 +13,8 @@ TOOLS: dict[str, tuple[str, str]] = {
                    "record scripted pick-and-place demonstrations in LeRobot's LIBERO layout (LeRobot v3 dataset)"),
     "benchmark": ("r2c.libero.benchmark",
                   "closed-loop success of a LeRobot LIBERO policy per view and camera shift, through lerobot-eval"),
+    "execution": ("r2c.libero.lerobot_execution",
+                  "a LeRobot LIBERO policy under inference latency: sync, time-skip and ETCA, paired episodes"),
     "rollout": ("r2c.libero.rollout", "closed-loop success of a policy under camera shifts, with and without CoRe"),
     "shifts": ("r2c.libero.shifts", "make a camera-shift set (nominal view and shifted RGB-D views)"),
 }
