@@ -99,5 +99,11 @@ def test_finished_cells_are_not_run_again_and_other_settings_are_refused(tmp_pat
     summary = run(cfg, tmp_path, workers=1, quiet=True)  # would fail if it called lerobot-eval with policy "p"
     assert summary["success"]["raw"]["0.5"] == 0.25
     assert (tmp_path / "table.md").is_file() and (tmp_path / "benchmark.json").is_file()
-    with pytest.raises(R2CError, match="other settings"):
+    with pytest.raises(R2CError, match=r"other settings \(episodes\)"):
         run(_config(views=("raw",), shifts=(0.5,), episodes=9), tmp_path, workers=1, quiet=True)
+    # The grid itself may grow: a new cell beside the finished one (here also finished, so nothing runs).
+    more = tmp_path / "cells" / "telea@0.5"
+    more.mkdir(parents=True)
+    (more / "eval_info.json").write_text(json.dumps(_info({0: [True, True], 1: [True, False]})))
+    grown = run(_config(views=("raw", "telea"), shifts=(0.5,)), tmp_path, workers=1, quiet=True)
+    assert grown["success"]["raw"]["0.5"] == 0.25 and grown["success"]["telea"]["0.5"] == 0.75

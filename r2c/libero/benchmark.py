@@ -227,12 +227,23 @@ def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
     return "\n".join(lines) + "\n"
 
 
+# Settings that only choose which cells run; a results folder can be extended along them.
+GRID_FIELDS = frozenset({"views", "shifts", "poses"})
+
+
 def run(config: BenchmarkConfig, out: Path, workers: int = 2, quiet: bool = False) -> dict[str, Any]:
     """Run every missing cell (``workers`` at a time), then write ``benchmark.json`` and ``table.md``."""
     out.mkdir(parents=True, exist_ok=True)
     stamp = out / "config.json"
-    if stamp.is_file() and json.loads(stamp.read_text()) != json.loads(json.dumps(asdict(config))):
-        raise R2CError(f"{out} holds a benchmark with other settings; choose a new --out or remove it.")
+    if stamp.is_file():
+        # The grid may grow or shrink (views, shifts, pose sources: each cell is its own folder); what every cell's
+        # episodes depend on may not change.
+        old, new = json.loads(stamp.read_text()), json.loads(json.dumps(asdict(config)))
+        differ = sorted(k for k in old.keys() | new.keys() if k not in GRID_FIELDS and old.get(k) != new.get(k))
+        if differ:
+            raise R2CError(
+                f"{out} holds a benchmark with other settings ({', '.join(differ)}); choose a new --out or remove it."
+            )
     atomic_write_json(stamp, asdict(config))
     cells = config.cells()
     with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
