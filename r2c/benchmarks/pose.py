@@ -196,7 +196,7 @@ def run(
             "first_inliers": est.details.get("first_inliers"),
             "reachable": any(_within(pose_error(T, item.T_dst_src)) for T, _ in est.details.get("refined", [])),
         }
-        for name in ("share", "depth_share", "correlation", "consistency", "constraint", "origin"):
+        for name in ("share", "depth_share", "correlation", "consistency", "constraint", "origin", "rival"):
             if name in est.details:
                 row[name] = est.details[name]
         if "appearance" in est.details:
@@ -205,6 +205,7 @@ def run(
             row["appearance"] = {"ok": bool(app["ok"]), "confidence": app["confidence"], "rot_deg": a_rot,
                                  "trans_m": a_trans, "ms": app["ms"].get("total")}  # fmt: skip
             row["geometry_ok"] = bool(est.details["geometry"]["ok"])
+            row["ms_stages"] = {k: v for k, v in est.details.get("ms", {}).items() if isinstance(v, float)}
             row["degenerate"] = bool(est.details["geometry"]["degenerate"])
         if psnr:
             row["psnr_true"] = restored_psnr(item, item.T_dst_src)
@@ -250,6 +251,19 @@ def summarise(rows: list[dict[str, Any]], min_confidence: float | None = None) -
                 "psnr_true": float(np.mean([p[1] for p in pairs])) if pairs else None,
             }
         )
+    return out
+
+
+def appearance_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The appearance path's own records inside geometric-path rows (``row["appearance"]``), as rows that
+    :func:`summarise` reads."""
+    out = []
+    for r in rows:
+        a = r.get("appearance")
+        if a is None:
+            continue
+        out.append({"displacement": r["displacement"], "ok": a["ok"], "confidence": a["confidence"],
+                    "rot_deg": a["rot_deg"], "trans_m": a["trans_m"], "ms": a.get("ms") or 0.0})  # fmt: skip
     return out
 
 
@@ -320,11 +334,15 @@ def main(argv: Sequence[str]) -> int:
                        "--add-reference-depths.")  # fmt: skip
     rows = run(shiftset, config, args.references, args.limit, not args.no_psnr, args.progress, args.every, method)
     summary = summarise(rows)
+    appearance = summarise(appearance_rows(rows)) if method == "geometric" else None
     print(
         f"pose: {args.shiftset} ({len(rows)} views, {args.references} references, {method} path, "
         f"accept at confidence >= {config.min_confidence:.2f})"
     )
     print(markdown(summary))
+    if appearance is not None:
+        print("\nthe appearance path alone on the same references (its own verdict; PSNR and reachable not measured):")
+        print(markdown(appearance))
     if args.json is not None:
         atomic_write_json(
             args.json,
@@ -334,6 +352,7 @@ def main(argv: Sequence[str]) -> int:
                 "method": method,
                 "min_confidence": config.min_confidence,
                 "summary": summary,
+                "appearance_summary": appearance,
                 "views": rows,
             },
         )

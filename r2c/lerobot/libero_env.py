@@ -310,6 +310,7 @@ class ShiftedLiberoEnv(LiberoEnv):
             return list(self._reference_pool.values())[: self.reference_count]
         if self._reference_pool is None:
             self._reference_pool = {}
+            self._reference_depth_pool = {}
             h, w = self.observation_height, self.observation_width
             states = self._init_states if self._init_states is not None else None
             for state in REFERENCE_STATES:
@@ -318,14 +319,23 @@ class ShiftedLiberoEnv(LiberoEnv):
                 self._env.set_init_state(states[state])
                 for _ in range(self.num_steps_wait):
                     self._env.step(get_libero_dummy_action())
-                rgb = self._sim.render(camera_name=AGENTVIEW_CAMERA, height=h, width=w, depth=False)
+                rgb, buffer = self._sim.render(camera_name=AGENTVIEW_CAMERA, height=h, width=w, depth=True)
                 self._reference_pool[state] = np.ascontiguousarray(rgb[::-1])
+                # The depth of the same render: the pose estimator registers the moved camera's depth against it.
+                self._reference_depth_pool[state] = np.ascontiguousarray(self._depth_metres(buffer)[::-1])
             if not self._reference_pool:
                 raise R2CError("this task has no initial states to render reference frames from.")
         others = [frame for state, frame in self._reference_pool.items() if state != self._state_id]
         return others[: self.reference_count]
 
-    def _make_condition(self, references: Sequence[np.ndarray]) -> Any:
+    def _reference_depths(self) -> list[np.ndarray] | None:
+        """The depths of :meth:`_references`' frames, in the same order (None for PNG references: no depth)."""
+        pool = getattr(self, "_reference_depth_pool", None)
+        if self._reference_source is not None or not pool:
+            return None
+        return [d for state, d in pool.items() if state != self._state_id][: self.reference_count]
+
+    def _make_condition(self, references: Sequence[np.ndarray], depths: Sequence[np.ndarray] | None = None) -> Any:
         from r2c.libero.views import ViewCondition
         from r2c.runtime.restorer import Restorer
 
@@ -334,7 +344,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         return ViewCondition(
             self._condition_name, self._intrinsics(), (self.observation_height, self.observation_width),
             None if model is None else Restorer(model, threads=threads), references,
-            fallback=None if fallback is None else Restorer(fallback, threads=threads),
+            fallback=None if fallback is None else Restorer(fallback, threads=threads), reference_depths=depths,
         )  # fmt: skip
 
     # -- episodes -------------------------------------------------------------------------------------------
@@ -344,6 +354,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         self._state_id = self.init_state_id % len(self._init_states) if self._init_states is not None else 0
         needs_references = self.view == "r2c-ref" or self._condition_name.endswith("-est")
         references = self._references() if needs_references else []
+        depths = self._reference_depths() if needs_references else None
         # LeRobot's reset renders the nominal camera before this one is moved: no view transform for that frame.
         self._resetting = True
         try:
@@ -356,9 +367,9 @@ class ShiftedLiberoEnv(LiberoEnv):
         self.camera_moved_m = float(np.linalg.norm(T_cam[:3, 3] - T_nominal[:3, 3]))
         if self.view not in ("nominal", "raw"):
             if self._condition is None:
-                self._condition = self._make_condition(references)
+                self._condition = self._make_condition(references, depths)
             else:
-                self._condition.set_references(references)
+                self._condition.set_references(references, depths)
         self._last_view = None
         if T_cam is not T_nominal or self._condition is not None:
             raw = self._env.env._get_observations(force_update=True)

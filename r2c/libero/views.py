@@ -69,6 +69,8 @@ class ViewCondition:
         references: uint8 (H, W, 3) training-camera frames: candidates for the reference and the pose.
         pose_references: how many of ``references`` the pose estimator matches against.
         fallback: image-only model that restores the frames where ``r2c-ref`` finds no usable reference.
+        reference_depths: float32 (H, W) metres, one per reference (or None): the pose estimator then
+            registers the moved camera's depth against them too (``estimate_pose(reference_depths=...)``).
     """
 
     def __init__(
@@ -80,6 +82,7 @@ class ViewCondition:
         references: Sequence[np.ndarray] = (),
         pose_references: int = 2,
         fallback: Restorer | None = None,
+        reference_depths: Sequence[np.ndarray] | None = None,
     ) -> None:
         self.name = name
         self.method, self.estimated = parse_condition(name)
@@ -89,7 +92,7 @@ class ViewCondition:
             raise R2CError(f"condition '{name}' needs training-camera reference frames.")
         self.K, self.size = np.asarray(K, np.float64), size
         self._pose_reference_count = max(1, pose_references)
-        self.set_references(references)
+        self.set_references(references, reference_depths)
         self._pipeline = (
             None if restorer is None else RestorePipeline(restorer, self._calibration(np.eye(4)), fallback=fallback)
         )
@@ -98,12 +101,18 @@ class ViewCondition:
         self._frame = 0
         self.report = ViewReport()
 
-    def set_references(self, references: Sequence[np.ndarray]) -> None:
-        """Offer ``references`` (uint8 (H, W, 3) training-camera frames) from the next episode on."""
+    def set_references(
+        self, references: Sequence[np.ndarray], reference_depths: Sequence[np.ndarray] | None = None
+    ) -> None:
+        """Offer ``references`` (uint8 (H, W, 3) training-camera frames, with their float32 (H, W) metre
+        ``reference_depths`` or None) from the next episode on."""
         if (self.method == "r2c-ref" or self.estimated) and not references:
             raise R2CError(f"condition '{self.name}' needs training-camera reference frames.")
         self.references = list(references)
         self.pose_references = self.references[: self._pose_reference_count]
+        self.pose_reference_depths = (
+            None if reference_depths is None else list(reference_depths)[: self._pose_reference_count]
+        )
 
     def _calibration(self, T: np.ndarray) -> Calibration:
         return Calibration(self.K, self.K, T, self.size)
@@ -123,7 +132,8 @@ class ViewCondition:
 
     def _try_pose(self, view: RGBD, frame: int) -> None:
         """Estimate the pose on ``view``, the episode's frame ``frame`` (0 = the first), and use it if accepted."""
-        estimate = estimate_pose(view.rgb, view.depth, view.K, self.pose_references, self.K)
+        estimate = estimate_pose(view.rgb, view.depth, view.K, self.pose_references, self.K,
+                                 reference_depths=self.pose_reference_depths)  # fmt: skip
         if estimate.ok:
             self._use_pose(estimate.T_dst_src, view)
             self.report.pose_frame = frame

@@ -19,7 +19,7 @@ Every point is in metres; a cloud lives in the camera frame of the depth it came
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import cv2
@@ -61,16 +61,19 @@ class RegistrationConfig:
     coarse_iterations: int = 12
     coarse_points: int = 3000
     coarse_tukey: float = 0.03
-    fine_iterations: int = 12
+    fine_iterations: int = 15
     fine_tukey: float = 0.01
     fine_stride: int = 2
     depth_tolerance: float = 0.01
     depth_relative: float = 0.01
     colour_levels: float = 20.0
     min_share: float = 0.10
-    min_correlation: float = 0.6
-    consistency_deg: float = 0.5
-    consistency_m: float = 0.01
+    min_correlation: float = 0.7
+    # Each reference alone carries what moved between its moment and the view (objects, the arm, fixtures placed a
+    # centimetre elsewhere), so right poses re-refine up to ~1 deg / 20 mm apart on the development views; wrong
+    # minima (a slid table, a steep view) went 1.2-3 deg / 25-60 mm apart.
+    consistency_deg: float = 1.5
+    consistency_m: float = 0.03
     min_constraint: float = 1e-4
 
 
@@ -385,6 +388,7 @@ class DepthTarget:
     normals: np.ndarray
     valid: np.ndarray
     K: np.ndarray
+    static: np.ndarray | None = None  # bool (H, W): where another reference shows the same depth (None: all)
 
     @classmethod
     def from_depth(cls, depth: np.ndarray, K: np.ndarray, max_depth: float) -> DepthTarget:
@@ -418,9 +422,23 @@ class DepthTarget:
         normals[flip] *= -1
         return cls(P, normals, ok & smooth, np.asarray(K, np.float64))
 
-    def associate(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def mark_static(self, others: list[np.ndarray], config: RegistrationConfig, grow: int = 2) -> None:
+        """Mark the pixels whose depth another reference's depth (float (H, W) metres each) repeats within
+        the agreement tolerance, shrunk by ``grow`` pixels: the workspace that stayed while objects and the arm
+        moved. ICP pairs only with those when there are several references: a moved object pulls the pose by
+        millimetres even through Tukey weights."""
+        z = self.points[..., 2]
+        agree = np.zeros(z.shape, bool)
+        for other in others:
+            o = np.where(np.isfinite(other) & (other > 0), other, 0)
+            agree |= (o > 0) & (np.abs(o - z) < config.depth_tolerance + config.depth_relative * z)
+        kernel = np.ones((2 * grow + 1, 2 * grow + 1), np.uint8)
+        self.static = cv2.erode(agree.astype(np.uint8), kernel).astype(bool) & self.valid
+
+    def associate(self, p: np.ndarray, static_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Projective data association of points ``p`` (N, 3, training-camera frame): (target points (N, 3),
-        normals (N, 3), found bool (N,)) at the pixel each point projects to."""
+        normals (N, 3), found bool (N,)) at the pixel each point projects to (only static pixels when
+        ``static_only`` and the static mask is known)."""
         h, w = self.valid.shape
         z = p[:, 2]
         zs = np.where(z > 1e-3, z, 1.0)
@@ -428,7 +446,8 @@ class DepthTarget:
         v = np.rint(self.K[1, 1] * p[:, 1] / zs + self.K[1, 2]).astype(np.int64)
         inside = (z > 1e-3) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
         uc, vc = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
-        found = inside & self.valid[vc, uc]
+        mask = self.static if static_only and self.static is not None else self.valid
+        found = inside & mask[vc, uc]
         return self.points[vc, uc], self.normals[vc, uc], found
 
 
@@ -438,21 +457,27 @@ def icp_depth(
     targets: list[DepthTarget],
     T: np.ndarray,
     config: RegistrationConfig,
+    static_only: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fine point-to-plane ICP of moved-camera points ``src_points`` (N, 3) with ``src_normals`` (N, 3) onto
     one or more reference depth images from ``T``; each point pairs with the pixel it projects to in each
-    reference and keeps the closer of them (what moved between the references' moments sits elsewhere in
-    each). Tukey scale ``fine_tukey``. Returns (T (4, 4), the 6x6 normal matrix of the last step)."""
+    reference (its static pixels only, with ``static_only``) and keeps the closer of them. Tukey scale
+    ``fine_tukey``, halved for the second half of the iterations (precision once the pose is close).
+    Returns (T (4, 4), the 6x6 normal matrix of the last step)."""
     H = np.zeros((6, 6))
-    c = config.fine_tukey
-    for _ in range(config.fine_iterations):
+    n_it = config.fine_iterations
+    for it in range(n_it):
+        # Tukey scale fine_tukey, then half, then a fifth of it: the static workspace of simulator (or good
+        # sensor) depth agrees to a millimetre, while a fixture placed a centimetre elsewhere at the references'
+        # moments still pulls the pose by that much through a 1 cm scale.
+        c = config.fine_tukey * (1.0, 0.5, 0.2)[min(2, 3 * it // max(1, n_it))]
         p = src_points @ T[:3, :3].T + T[:3, 3]
         ns = src_normals @ T[:3, :3].T
         best_r = np.full(len(p), np.inf)
         q = np.zeros_like(p)
         n = np.zeros_like(p)
         for target in targets:
-            qt, nt, found = target.associate(p)
+            qt, nt, found = target.associate(p, static_only)
             rt = np.abs(np.einsum("ni,ni->n", nt, p - qt))
             better = found & (rt < best_r) & (np.einsum("ni,ni->n", ns, nt) > 0.5)
             best_r = np.where(better, rt, best_r)
@@ -464,7 +489,7 @@ def icp_depth(
             break
         T = _exp(step[0]) @ T
         H = step[1]
-        if np.linalg.norm(step[0]) < 1e-7:
+        if np.linalg.norm(step[0]) < 1e-7 and 3 * it >= 2 * n_it:
             break
     return T, H
 
@@ -603,6 +628,9 @@ class GeometricRegistrar:
         pooled = np.concatenate([backproject(d, self.K_dst, cfg.max_depth) for d in self.depths])
         self.cloud = make_cloud(pooled, cfg)  # one target: what moved between the references shows twice
         self.targets = [DepthTarget.from_depth(d, self.K_dst, cfg.max_depth) for d in self.depths]
+        if len(self.depths) > 1:
+            for k, target in enumerate(self.targets):
+                target.mark_static([d for j, d in enumerate(self.depths) if j != k], cfg)
 
     def _fine_source(self, depth: np.ndarray, K_src: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self.config.fine_stride
@@ -649,8 +677,14 @@ class GeometricRegistrar:
         fine_p, fine_n = self._fine_source(depth, K_src)
         refined: list[tuple[np.ndarray, float, Agreement, np.ndarray, str]] = []
         for T, origin in hyps:
+            if origin == "appearance":
+                # As proposed too: where the depth barely constrains a direction (a table seen steeply), ICP can
+                # slide a good photometric pose along it; the check then picks whichever agrees better.
+                _, H0 = icp_depth(fine_p, fine_n, self.targets, T, replace(cfg, fine_iterations=1), static_only=True)
+                ag = agreement(rgb, depth, K_src, T, self.references, self.depths, self.K_dst, cfg)
+                refined.append((T, ag.score, ag, H0, origin))
             T = icp_cloud(src, self.cloud, T, cfg)
-            T, H = icp_depth(fine_p, fine_n, self.targets, T, cfg)
+            T, H = icp_depth(fine_p, fine_n, self.targets, T, cfg, static_only=True)
             ag = agreement(rgb, depth, K_src, T, self.references, self.depths, self.K_dst, cfg)
             refined.append((T, ag.score, ag, H, origin))
         t3 = time.perf_counter()
@@ -672,7 +706,11 @@ class GeometricRegistrar:
                 False,
                 details,
             )
-        T, _, ag, H, origin = max(refined, key=lambda r: r[1])
+        T, best_score, ag, H, origin = max(refined, key=lambda r: r[1])
+        # The best other pose (more than 2 deg or 2 cm away) and its score: two far-apart poses explaining the
+        # view about equally well (a symmetric workspace) is an ambiguity no threshold on the best resolves.
+        rivals = [r[1] for r in refined if max(pose_distance(r[0], T)[0] / 2.0, pose_distance(r[0], T)[1] / 0.02) > 1]
+        rival = max(rivals) / best_score if rivals and best_score > 0 else 0.0
         spread = 0.0
         for target in self.targets:  # each reference alone must agree: a wrong minimum rarely fits both
             if len(self.targets) < 2:
@@ -684,7 +722,7 @@ class GeometricRegistrar:
         pinned = constraint(H, fine_p)
         t4 = time.perf_counter()
         details.update(share=ag.share, depth_share=ag.depth_share, correlation=ag.correlation,
-                       reference=ag.reference, consistency=spread, constraint=pinned, origin=origin,
+                       reference=ag.reference, consistency=spread, constraint=pinned, origin=origin, rival=rival,
                        ms={"features": (t1 - t0) * 1e3, "global": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3,
                            "check": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3})  # fmt: skip
         degenerate = pinned < cfg.min_constraint
