@@ -243,3 +243,21 @@ def test_pose_estimate_command(tmp_path: Path, capsys: pytest.CaptureFixture[str
         assert main(bad) != 0
         err = capsys.readouterr().err
         assert needle in err and "Traceback" not in err
+
+
+def test_estimated_pose_condition_uses_reference_depths() -> None:
+    """The rollout's ``-est`` conditions hand the references' depth to the estimator: the view condition then
+    finds the moved camera's pose from the first frame."""
+    from r2c.libero.env import RGBD
+    from r2c.libero.views import ViewCondition
+
+    refs = [render(T_NOM), render(T_NOM, MOVED)]
+    cond = ViewCondition("telea-est", K, SIZE, references=[r[0] for r in refs],
+                         reference_depths=[r[1] for r in refs])  # fmt: skip
+    T_mov = look_at([0.45, -0.75, 0.9])
+    rgb, depth = render(T_mov)
+    cond.start(RGBD(rgb, depth, K, np.linalg.inv(T_mov)), T_NOM @ np.linalg.inv(T_mov))
+    report = cond.summary()
+    assert report["pose_ok"] and report["pose_frame"] == 0
+    assert report["rotation_error_deg"] < 0.3 and report["translation_error_m"] < 0.005
+    assert cond(RGBD(rgb, depth, K, np.linalg.inv(T_mov))).shape == (*SIZE, 3)
