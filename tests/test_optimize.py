@@ -179,6 +179,14 @@ def test_bad_models_are_one_sentence(ref_model: Path, optimized: Path, tmp_path:
         assert "Traceback" not in err and len(err.splitlines()) == 1 and words in err, err
 
 
+def test_restorer_without_spinning_restores_the_same(ref_model: Path) -> None:
+    image, valid, reference = _views()
+    spinning, sleeping = Restorer(ref_model, threads=2), Restorer(ref_model, threads=2, spinning=False)
+    assert spinning.spinning and not sleeping.spinning
+    a = spinning.restore(image, valid=valid, reference=reference)
+    assert np.array_equal(a, sleeping.restore(image, valid=valid, reference=reference))
+
+
 def test_restorer_reports_its_provider_and_prefers_cuda(ref_model: Path, monkeypatch) -> None:
     restorer = Restorer(ref_model, threads=1)
     assert restorer.provider in restorer.session.get_providers()
@@ -203,11 +211,12 @@ def test_cuda_outputs_agree_with_cpu(ref_model: Path, optimized: Path) -> None:
 
 def test_bench_pipeline_compares_two_models_in_one_run(ref_model: Path, optimized: Path, tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    flags = ["--size", "32", "--repeats", "2", "--threads", "1", "--json", str(out)]
+    flags = ["--size", "32", "--repeats", "2", "--threads", "2", "--no-spinning", "--json", str(out)]
     assert main(["bench", "pipeline", "--onnx", str(ref_model), "--compare", str(optimized), *flags]) == 0
     result = json.loads(out.read_text())
     assert result["model"] == ref_model.name and result["compare"]["model"] == optimized.name
     assert result["provider"] == result["compare"]["provider"] == CPU_PROVIDER
+    assert result["spinning"] is False and result["compare"]["spinning"] is False
     assert set(result["ratio"]) == {"reproject", "restore", "total"}
     assert all(r > 0 for r in result["ratio"].values())
 

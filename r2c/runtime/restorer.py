@@ -10,6 +10,10 @@ Threads (ONNX Runtime session options):
   cores than the machine has (e.g. 1-2) so the two do not fight over them.
 - ``inter_op_threads`` (default 1) runs independent graph branches in parallel; NAFNet is one chain, so more
   than 1 only adds overhead. The session runs in sequential execution mode.
+- ``spinning`` (default True, ONNX Runtime's default): with more than one intra-op thread, ORT's worker threads
+  busy-wait for work between operators and for a while after each run. On a CPU shared with other work (the
+  policy, other jobs, the pipeline's own re-render on the other core) that steals the cores the rest needs;
+  ``spinning=False`` lets them sleep instead (``session.intra_op.allow_spinning`` 0).
 
 Execution provider: by default the CUDA execution provider when the installed ONNX Runtime has it
 (``onnxruntime.get_available_providers()``, e.g. the ``onnxruntime-gpu`` wheel), the CPU provider otherwise;
@@ -115,6 +119,7 @@ class Restorer:
         onnx_path: the .onnx file written by ``r2c export onnx``.
         threads: ONNX Runtime intra-op threads; None = its default (one per physical core).
         inter_op_threads: ONNX Runtime inter-op threads (1 is right for NAFNet's single chain).
+        spinning: let ORT's intra-op worker threads busy-wait (its default); False = they sleep when idle.
         providers: ONNX Runtime execution providers, in order of preference; None = :func:`default_providers`
             (CUDA when ONNX Runtime has it, else CPU). ``provider`` reports the one the session runs on.
 
@@ -128,6 +133,8 @@ class Restorer:
         threads: int | None = None,
         inter_op_threads: int = 1,
         providers: Sequence[str] | None = None,
+        *,
+        spinning: bool = True,
     ) -> None:
         import onnxruntime as ort  # a runtime dependency, imported here so `import r2c.runtime` stays light
 
@@ -146,6 +153,9 @@ class Restorer:
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3  # errors only: ORT's warnings go to stderr on every load otherwise
+        if not spinning:
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        self.spinning = bool(spinning)
         try:
             self.session = ort.InferenceSession(
                 str(path), sess_options=options, providers=list(providers or default_providers())
@@ -201,9 +211,7 @@ class Restorer:
         planes = []
         if "valid" in self.info.inputs:
             if valid is None:
-                raise R2CError(
-                    f"{self.path.name} takes the re-render's valid mask: pass valid= (Reprojection.valid)."
-                )
+                raise R2CError(f"{self.path.name} takes the re-render's valid mask: pass valid= (Reprojection.valid).")
             if not isinstance(valid, np.ndarray) or valid.shape != (h, w):
                 shape = getattr(valid, "shape", type(valid).__name__)
                 raise R2CError(f"valid must be a bool array of shape ({h}, {w}) like the image, got {shape}.")
@@ -264,8 +272,9 @@ class Restorer:
                     f"got {h}x{w}: resize the view or use a model exported without --static-size."
                 )
             if n > 1:  # a static graph takes a batch of one
-                return np.concatenate([self._run(batch[i : i + 1], *(c[i : i + 1] for c in conditioning))
-                                       for i in range(n)])
+                return np.concatenate(
+                    [self._run(batch[i : i + 1], *(c[i : i + 1] for c in conditioning)) for i in range(n)]
+                )
         (y,) = self.session.run([self._output], self._feeds(batch, *conditioning))
         return self._to_uint8(y, h, w)
 
@@ -347,8 +356,10 @@ def _check_graph(path: Path, info: ModelInfo, inputs: Sequence[Any], output: Any
                            "declares: re-export it with r2c export onnx.")  # fmt: skip
     out_shape = list(output.shape) if isinstance(output.shape, (list, tuple)) else []
     if len(out_shape) != 4 or (_is_int(out_shape[1]) and out_shape[1] != 3):
-        raise R2CError(f"{path}: graph output {output.name!r} has shape {out_shape}, not the (N, 3, H, W) image its "
-                       "r2c metadata declares: re-export it with r2c export onnx.")
+        raise R2CError(
+            f"{path}: graph output {output.name!r} has shape {out_shape}, not the (N, 3, H, W) image its "
+            "r2c metadata declares: re-export it with r2c export onnx."
+        )
 
 
 def _size(value: Any) -> tuple[int, int]:
@@ -364,4 +375,3 @@ def _check_image(image: object, name: str) -> None:
         raise R2CError(f"{name} must be a uint8 RGB array of shape (H, W, 3), got {desc}.")
     if image.shape[0] < 1 or image.shape[1] < 1:
         raise R2CError(f"{name} is empty ({image.shape[0]}x{image.shape[1]}).")
-
