@@ -181,7 +181,7 @@ def test_bad_models_are_one_sentence(ref_model: Path, optimized: Path, tmp_path:
 
 def test_restorer_without_spinning_restores_the_same(ref_model: Path) -> None:
     image, valid, reference = _views()
-    spinning, sleeping = Restorer(ref_model, threads=2), Restorer(ref_model, threads=2, spinning=False)
+    spinning, sleeping = Restorer(ref_model, threads=2, spinning=True), Restorer(ref_model, threads=2)
     assert spinning.spinning and not sleeping.spinning
     a = spinning.restore(image, valid=valid, reference=reference)
     assert np.array_equal(a, sleeping.restore(image, valid=valid, reference=reference))
@@ -211,7 +211,7 @@ def test_cuda_outputs_agree_with_cpu(ref_model: Path, optimized: Path) -> None:
 
 def test_bench_pipeline_compares_two_models_in_one_run(ref_model: Path, optimized: Path, tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
-    flags = ["--size", "32", "--repeats", "2", "--threads", "2", "--no-spinning", "--json", str(out)]
+    flags = ["--size", "32", "--repeats", "2", "--threads", "2", "--json", str(out)]
     assert main(["bench", "pipeline", "--onnx", str(ref_model), "--compare", str(optimized), *flags]) == 0
     result = json.loads(out.read_text())
     assert result["model"] == ref_model.name and result["compare"]["model"] == optimized.name

@@ -5,7 +5,7 @@ training view with ``RestorePipeline.step``; the stage latencies come from the s
 Target for the lightweight preset (r2c-fast): re-render + restore at 224x224 under 30 ms median on a 2-core CPU.
 
     r2c bench pipeline [--onnx FILE | --preset r2c-fast] [--compare FILE] [--size 224] [--repeats 50]
-                       [--threads 2] [--no-spinning] [--json FILE]
+                       [--threads 2] [--spinning] [--json FILE]
 
 ``--compare FILE`` times a second model in the same run, its steps interleaved with the first's, and prints the
 ratio of the medians: on a loaded machine only such a same-run ratio compares two models fairly.
@@ -40,7 +40,7 @@ def _model(preset: str, workdir: Path) -> Path:
 
 
 def _pipeline(
-    onnx: Path, size: int, threads: int, pose: str, spinning: bool = True
+    onnx: Path, size: int, threads: int, pose: str, spinning: bool = False
 ) -> tuple[Any, np.ndarray, np.ndarray]:
     from r2c.runtime import Calibration, RestorePipeline, Restorer
 
@@ -61,7 +61,7 @@ def run(
     threads: int,
     pose: str,
     compare: Path | None = None,
-    spinning: bool = True,
+    spinning: bool = False,
 ) -> dict[str, Any]:
     """Median and p90 stage latencies (ms) of ``repeats`` pipeline steps; with ``compare``, the same for that
     model, its steps interleaved with ``onnx``'s, under ``"compare"`` (with ``"ratio"``: compare / onnx medians)."""
@@ -103,7 +103,7 @@ def _print(result: dict[str, Any]) -> None:
     print(
         f"{result['model']} ({result['preset']}, {result['precision']}) at {result['size']}x{result['size']}, "
         f"pose '{result['pose']}', {result['threads']} ORT threads"
-        f"{'' if result['spinning'] else ' (no spinning)'}, {result['provider']}:"
+        f"{' (spinning)' if result['spinning'] else ''}, {result['provider']}:"
     )
     for name, t in result["stages"].items():
         print(f"  {name:>9}: median {t['median_ms']:6.1f} ms   p90 {t['p90_ms']:6.1f} ms")
@@ -119,9 +119,9 @@ def main(argv: Sequence[str]) -> int:
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--threads", type=int, default=2, help="ONNX Runtime intra-op threads (default 2)")
     parser.add_argument(
-        "--no-spinning",
+        "--spinning",
         action="store_true",
-        help="ORT's worker threads sleep when idle instead of busy-waiting (Restorer(spinning=False))",
+        help="ORT's worker threads busy-wait when idle (its default; Restorer(spinning=True)) instead of sleeping",
     )
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
@@ -131,7 +131,7 @@ def main(argv: Sequence[str]) -> int:
     for path, flag in ((args.onnx, "--onnx"), (args.compare, "--compare")):
         if path is not None and not path.is_file():
             raise R2CError(f"{flag} {path} is not a file; give an .onnx model (r2c export onnx writes one).")
-    spin = not args.no_spinning
+    spin = args.spinning
     if args.onnx is not None:
         result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, args.compare, spin)
     else:

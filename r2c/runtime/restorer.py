@@ -10,15 +10,11 @@ Threads (ONNX Runtime session options):
   cores than the machine has (e.g. 1-2) so the two do not fight over them.
 - ``inter_op_threads`` (default 1) runs independent graph branches in parallel; NAFNet is one chain, so more
   than 1 only adds overhead. The session runs in sequential execution mode.
-- ``spinning`` (default True, ONNX Runtime's default): with more than one intra-op thread, ORT's worker threads
-  busy-wait for work between operators and for a while after each run. On a CPU shared with other work (the
-  policy, other jobs, the pipeline's own re-render on the other core) that steals the cores the rest needs;
-  ``spinning=False`` lets them sleep instead (``session.intra_op.allow_spinning`` 0).
-
-Execution provider: by default the CUDA execution provider when the installed ONNX Runtime has it
-(``onnxruntime.get_available_providers()``, e.g. the ``onnxruntime-gpu`` wheel), the CPU provider otherwise;
-``Restorer.provider`` reports the one the session really runs on (ONNX Runtime falls back to the CPU when CUDA
-cannot start). ``providers=[...]`` chooses explicitly.
+- ``spinning`` (default False): whether ORT's intra-op worker threads busy-wait for work between operators and
+  for a while after each run (ONNX Runtime's own default) or sleep. Busy-waiting workers steal the cores that the
+  rest of a robot step needs (the re-render on the calling thread, the policy, other jobs): on the 2-core
+  development VM shared with other jobs, a 224x224 re-render + reference-guided restore with 2 threads took
+  ~2.3x as long spinning as sleeping (docs/runtime.md). ``spinning=True`` restores ORT's behaviour.
 """
 
 from __future__ import annotations
@@ -119,7 +115,7 @@ class Restorer:
         onnx_path: the .onnx file written by ``r2c export onnx``.
         threads: ONNX Runtime intra-op threads; None = its default (one per physical core).
         inter_op_threads: ONNX Runtime inter-op threads (1 is right for NAFNet's single chain).
-        spinning: let ORT's intra-op worker threads busy-wait (its default); False = they sleep when idle.
+        spinning: let ORT's intra-op worker threads busy-wait when idle (ORT's default); False (default) = sleep.
         providers: ONNX Runtime execution providers, in order of preference; None = :func:`default_providers`
             (CUDA when ONNX Runtime has it, else CPU). ``provider`` reports the one the session runs on.
 
@@ -134,7 +130,7 @@ class Restorer:
         inter_op_threads: int = 1,
         providers: Sequence[str] | None = None,
         *,
-        spinning: bool = True,
+        spinning: bool = False,
     ) -> None:
         import onnxruntime as ort  # a runtime dependency, imported here so `import r2c.runtime` stays light
 
@@ -153,8 +149,7 @@ class Restorer:
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         options.log_severity_level = 3  # errors only: ORT's warnings go to stderr on every load otherwise
-        if not spinning:
-            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         self.spinning = bool(spinning)
         try:
             self.session = ort.InferenceSession(
