@@ -12,6 +12,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 import torch
+from test_export import checkpoint  # noqa: F401  (the module-scoped Lightning checkpoint fixture)
 
 from r2c.cli import main
 from r2c.export.fast_graph import fast_inference_net
@@ -226,3 +227,21 @@ def test_bench_pipeline_refuses_a_missing_model(ref_model: Path, tmp_path: Path,
     assert main(["bench", "pipeline", "--onnx", str(ref_model), "--compare", str(missing), "--repeats", "1"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--compare" in err and "Traceback" not in err
+
+
+def test_export_onnx_optimize_writes_the_optimised_graph_beside(
+    checkpoint: Path,  # noqa: F811  (the fixture imported above)
+    tmp_path: Path,
+    capsys,
+) -> None:
+    out = tmp_path / "tiny.onnx"
+    assert main(["export", "onnx", str(checkpoint), "--out", str(out), "--optimize"]) == 0
+    opt = tmp_path / "tiny.opt.onnx"
+    assert out.is_file() and opt.is_file() and "the optimised graph" in capsys.readouterr().out
+    source, fast = Restorer(out, threads=1), Restorer(opt, threads=1)
+    assert fast.metadata["optimization"]["source"]["file"] == "tiny.onnx"
+    image = _views(29, 35)[0]
+    assert np.abs(source.restore(image).astype(int) - fast.restore(image).astype(int)).max() <= 1
+    assert main(["export", "onnx", str(checkpoint), "--out", str(tmp_path / "h.onnx"), "--optimize", "--fp16"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--fp16" in err and not (tmp_path / "h.onnx").exists()

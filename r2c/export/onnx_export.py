@@ -1,4 +1,5 @@
-"""`r2c export onnx CHECKPOINT --out FILE.onnx [--opset N] [--fp16] [--static-size H W]`: a verified ONNX model.
+"""`r2c export onnx CHECKPOINT --out FILE.onnx [--opset N] [--fp16] [--static-size H W] [--optimize]`: a verified
+ONNX model.
 
 Steps: load ``R2CModule.load_from_checkpoint(CHECKPOINT).net``; export it with dynamic batch, height and width
 (TorchScript-based exporter: NAFNet's pad-to-multiple and crop stay dynamic in the graph, and LayerNorm2d
@@ -17,6 +18,9 @@ most fp16 kernels with casts, so fp16 is for GPU providers; on a CPU use the flo
 computation (the pad to the padding multiple, the crop back) is resolved to constants at export time, so no
 ``Shape`` op remains. It is checked against PyTorch at that size (and, for a reference-guided model, once more
 with no reference); the metadata records ``static_size`` and the Restorer refuses other sizes.
+
+``--optimize`` also writes ``NAME.opt.onnx`` beside the model: the same model as a graph ONNX Runtime's CPU
+provider runs faster, verified against it (``r2c export optimize`` with its defaults, :mod:`r2c.export.optimize`).
 """
 
 from __future__ import annotations
@@ -485,7 +489,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--static-size", type=int, nargs=2, metavar=("H", "W"),
                         help="fixed input size in pixels (batch 1, no shape ops) for runtimes that refuse dynamic "
                         "shapes, e.g. OpenCV DNN; the model then runs at this size only")
+    parser.add_argument(
+        "--optimize",
+        action="store_true",
+        help="also write NAME.opt.onnx beside --out: the same model as a faster graph for ONNX Runtime "
+        "(r2c export optimize with its defaults)",
+    )
     return parser
+
+
+def optimized_path(out: Path) -> Path:
+    """Where ``--optimize`` writes the optimised graph of ``out``: ``NAME.opt.onnx`` beside ``NAME.onnx``."""
+    return out.with_name(f"{out.stem}.opt.onnx")
 
 
 def main(argv: Sequence[str]) -> int:
@@ -493,6 +508,10 @@ def main(argv: Sequence[str]) -> int:
     static = None if args.static_size is None else tuple(args.static_size)
     _check_args(args.out, args.opset, static)
     check_output_file(args.out)  # a read-only or full disk is one sentence before the export, not after it
+    if args.optimize and args.fp16:
+        raise R2CError("--optimize rewrites the fp32 graph for CPUs; export without --fp16 to use it.")
+    if args.optimize:
+        check_output_file(optimized_path(args.out), "--optimize")
     report = export_onnx(args.checkpoint, args.out, opset=args.opset, fp16=args.fp16, static_size=static)
     for size, err in report.errors.items():
         print(f"fp32 check {size}: max abs error ORT vs PyTorch {err:.3g} (tolerance {FP32_TOLERANCE:g})")
@@ -504,4 +523,10 @@ def main(argv: Sequence[str]) -> int:
         f"{report.precision}, opset {report.opset}, padding multiple {meta['padding_multiple']}"
         + (f", static size {meta['static_size'][0]}x{meta['static_size'][1]}" if meta["static_size"] else "")
     )
+    if args.optimize:
+        from r2c.export.optimize import optimize_onnx
+
+        opt = optimize_onnx(report.out, optimized_path(report.out))
+        worst = max(opt.errors.values())
+        print(f"wrote {opt.out}: the optimised graph (max abs error vs {report.out.name} {worst:.3g})")
     return 0
