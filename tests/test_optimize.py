@@ -193,6 +193,16 @@ def test_restorer_reports_its_provider_and_prefers_cuda(ref_model: Path, monkeyp
     assert restorer.provider in restorer.session.get_providers()
     monkeypatch.setattr(ort, "get_available_providers", lambda: [CUDA_PROVIDER, CPU_PROVIDER])
     assert default_providers() == [CUDA_PROVIDER, CPU_PROVIDER]
+    # A CUDA provider that cannot start (no GPU or driver) leaves the default Restorer on the CPU.
+    real_session = ort.InferenceSession
+
+    def session(path: str, sess_options: object = None, providers: list | None = None) -> object:
+        if CUDA_PROVIDER in (providers or []):
+            raise RuntimeError("CUDA failure 100: no CUDA-capable device is detected")
+        return real_session(path, sess_options=sess_options, providers=providers)
+
+    monkeypatch.setattr(ort, "InferenceSession", session)
+    assert Restorer(ref_model, threads=1).provider == CPU_PROVIDER
     monkeypatch.setattr(ort, "get_available_providers", lambda: [CPU_PROVIDER])
     assert default_providers() == [CPU_PROVIDER]
 

@@ -151,10 +151,16 @@ class Restorer:
         options.log_severity_level = 3  # errors only: ORT's warnings go to stderr on every load otherwise
         options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spinning else "0")
         self.spinning = bool(spinning)
+        chosen = list(providers or default_providers())
         try:
-            self.session = ort.InferenceSession(
-                str(path), sess_options=options, providers=list(providers or default_providers())
-            )
+            try:
+                self.session = ort.InferenceSession(str(path), sess_options=options, providers=chosen)
+            except Exception:
+                if providers is not None or chosen == [CPU_PROVIDER]:
+                    raise
+                # The default asked for CUDA (ONNX Runtime has it) but it cannot start here (no GPU, no driver):
+                # the CPU provider alone, as on a machine without CUDA.
+                self.session = ort.InferenceSession(str(path), sess_options=options, providers=[CPU_PROVIDER])
         except Exception as err:  # ORT raises its own exception types (InvalidProtobuf, Fail, ...)
             raise R2CError(f"ONNX Runtime cannot load {path}: {str(err).splitlines()[0][:300]}") from err
         self.path = path
