@@ -54,6 +54,24 @@ def test_grid_runs_nominal_once_and_skips_estimated_poses_where_they_mean_nothin
     assert "--env.task_ids=[0,1]" in cmd and "--env.observation_height=64" in cmd
 
 
+def test_libero_plus_camera_families_are_columns_beside_the_shifts() -> None:
+    cfg = _config(shifts=(0.5,), views=("nominal", "raw", "r2c-ref"), families=("orbit", "yawpitch"))
+    names = [c.name for c in cfg.cells()]
+    assert names == ["nominal@0.0", "raw@0.5", "r2c-ref@0.5", "raw@orbit", "r2c-ref@orbit", "raw@yawpitch",
+                     "r2c-ref@yawpitch"]  # fmt: skip
+    orbit = eval_command(cfg, Cell("r2c-ref", 0.0, "true", "orbit"), Path("/tmp/x"))
+    assert "--env.camera_family=orbit" in orbit
+    shift = eval_command(cfg, Cell("r2c-ref", 0.5), Path("/tmp/x"))
+    assert not any(a.startswith("--env.camera_family") for a in shift)  # shift cells keep their command line
+    infos = {n: _info({0: [True, False], 1: [True, True]}) for n in names}
+    infos["raw@orbit"] = _info({0: [False, False], 1: [False, True]})
+    summary = summarise(infos, cfg)
+    assert summary["success"]["raw"] == {"0.5": 0.75, "orbit": 0.25, "yawpitch": 0.75}
+    assert summary["mcnemar"]["r2c-ref vs raw"]["orbit"]["a_only"] == 2
+    header = markdown_table(summary, cfg).splitlines()[0]
+    assert header == "| view | 0.5 m | orbit | yawpitch |"
+
+
 def test_summary_pairs_episodes_of_views_at_the_same_shift() -> None:
     cfg = _config()
     infos = {

@@ -37,6 +37,9 @@ def test_env_type_is_registered_with_lerobot_and_refuses_unknown_views() -> None
         R2CLiberoEnvConfig(task="libero_object", view="blurred")
     with pytest.raises(R2CError, match=r"unknown --env\.pose"):
         R2CLiberoEnvConfig(task="libero_object", pose="guessed")
+    with pytest.raises(R2CError, match=r"unknown --env\.camera_family"):
+        R2CLiberoEnvConfig(task="libero_object", camera_family="spiral")
+    assert R2CLiberoEnvConfig(task="libero_object", camera_family="orbit").gym_kwargs["camera_family"] == "orbit"
     # `--env.pose=true` on lerobot-eval's command line reaches the config as YAML's boolean.
     assert R2CLiberoEnvConfig(task="libero_object", pose=True).pose == "true"  # type: ignore[arg-type]
     assert R2CLiberoEnvConfig(task="libero_object", pose="True").pose == "true"
@@ -67,8 +70,10 @@ def test_moved_camera_views_share_the_episode_and_keep_the_wrist_camera() -> Non
     suite = _get_suite("libero_object")
     size = {"observation_height": 64, "observation_width": 64, "obs_type": "pixels_agent_pos"}
     seen: dict[str, dict] = {}
-    for view, shift in (("nominal", 0.0), ("raw", 0.3), ("rerender", 0.3)):
-        env = ShiftedLiberoEnv(suite, 0, "libero_object", shift=shift, view=view, **size)
+    for view, shift, family in (("nominal", 0.0, "shift"), ("raw", 0.3, "shift"), ("rerender", 0.3, "shift"),
+                                ("orbit", 0.0, "orbit")):
+        env = ShiftedLiberoEnv(suite, 0, "libero_object", shift=shift, view="raw" if family == "orbit" else view,
+                               camera_family=family, **size)
         try:
             obs, info = env.reset(seed=0)
             seen[view] = {"image": obs["pixels"]["image"].copy(), "wrist": obs["pixels"]["image2"].copy(),
@@ -79,6 +84,8 @@ def test_moved_camera_views_share_the_episode_and_keep_the_wrist_camera() -> Non
             env.close()
     assert seen["nominal"]["moved"] == 0.0
     assert seen["raw"]["moved"] == pytest.approx(0.3, abs=1e-3)
+    # A LIBERO-Plus orbit turns the camera about the table's vertical axis: it moves without a --env.shift.
+    assert seen["orbit"]["moved"] > 0.02 and not np.allclose(seen["orbit"]["T"], np.eye(4))
     # The same episode (initial state, camera placement) whatever the view.
     assert seen["raw"]["state"] == seen["rerender"]["state"] == 0
     np.testing.assert_allclose(seen["raw"]["T"], seen["rerender"]["T"])

@@ -37,6 +37,9 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
         view: what the policy sees in place of the agentview image: one of ``nominal``, ``raw``, ``rerender``,
             ``telea``, ``r2c``, ``r2c-ref``.
         pose: ``true`` (the simulator's camera pose) or ``estimated`` (from the images and depth).
+        camera_family: ``shift`` (``shift`` metres in a seeded direction, aimed at the table) or one of
+            LIBERO-Plus's camera perturbations drawn from its ranges: ``orbit`` (azimuth 1-75 deg, optional 15 deg
+            elevation about its pivot), ``distance`` (1.15-2x farther), ``yawpitch`` (2-10 deg turns in place).
         camera_seed: seeds the camera's direction of move (the same episodes for every view).
         model: R2C ONNX file for ``r2c`` / ``r2c-ref`` (default: the shipped models).
         fallback_model: image-only model for frames with no usable reference (``r2c-ref``).
@@ -49,6 +52,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
     shift: float = 0.0
     view: str = "nominal"
     pose: str = "true"
+    camera_family: str = "shift"
     camera_seed: int = 0
     model: str | None = None
     fallback_model: str | None = None
@@ -64,12 +68,19 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
         self.pose = str(self.pose).lower()
         if self.pose not in POSES:
             raise R2CError(f"unknown --env.pose '{self.pose}'; choose one of: {', '.join(POSES)}.")
+        from r2c.libero.shifts import FAMILIES
+
+        if self.camera_family not in FAMILIES:
+            raise R2CError(
+                f"unknown --env.camera_family '{self.camera_family}'; choose one of: {', '.join(FAMILIES)}."
+            )
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
         kwargs = super().gym_kwargs
         kwargs.update(
-            shift=self.shift, view=self.view, pose=self.pose, camera_seed=self.camera_seed, model=self.model,
+            shift=self.shift, view=self.view, pose=self.pose, camera_family=self.camera_family,
+            camera_seed=self.camera_seed, model=self.model,
             fallback_model=self.fallback_model, references=self.references, reference_count=self.reference_count,
             episode_log=self.episode_log,
         )  # fmt: skip

@@ -183,6 +183,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         shift: float = 0.0,
         view: str = "nominal",
         pose: str = "true",
+        camera_family: str = "shift",
         camera_seed: int = 0,
         model: str | None = None,
         fallback_model: str | None = None,
@@ -198,6 +199,10 @@ class ShiftedLiberoEnv(LiberoEnv):
             raise R2CError(f"unknown view '{view}'; choose one of: {', '.join(VIEWS)}.")
         if pose not in POSES:
             raise R2CError(f"unknown pose source '{pose}'; choose 'true' or 'estimated'.")
+        from r2c.libero.shifts import FAMILIES
+
+        if camera_family not in FAMILIES:
+            raise R2CError(f"unknown camera family '{camera_family}'; choose one of: {', '.join(FAMILIES)}.")
         if not np.isfinite(shift) or not 0.0 <= shift <= 2.0:
             raise R2CError(f"the camera shift must be between 0 and 2 metres, got {shift}.")
         if reference_count < 1:
@@ -208,6 +213,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         self.init_states, self.hard_reset = init_states, hard_reset
         self._init_states = load_init_states(task_suite, task_id) if init_states else None
         self.shift, self.view, self.pose = float(shift), view, pose
+        self.camera_family = camera_family
         self.camera_seed, self.reference_count = int(camera_seed), int(reference_count)
         self._condition_name = view if pose == "true" or view in ("nominal", "raw") else f"{view}-est"
         self._models = {
@@ -281,21 +287,43 @@ class ShiftedLiberoEnv(LiberoEnv):
         near, far = float(model.vis.map.znear) * extent, float(model.vis.map.zfar) * extent
         return depth_buffer_to_metres(np.asarray(buffer).reshape(buffer.shape[0], buffer.shape[1]), near, far)
 
+    @property
+    def camera_moves(self) -> bool:
+        """Whether this env moves the agentview camera at all (``nominal`` never does; ``shift`` 0 does not)."""
+        return self.view != "nominal" and (self.camera_family != "shift" or self.shift > 0)
+
     def _place_camera(self, T_nominal: np.ndarray) -> np.ndarray:
-        """The moved camera's ``T_world_cam`` for this episode (views the scene blocks are redrawn)."""
-        from r2c.libero.shifts import shifted_pose, table_target, view_is_usable
+        """The moved camera's ``T_world_cam`` for this episode (views the scene blocks are redrawn).
+
+        ``shift``: ``shift`` metres in a seeded direction, aimed at the table; the LIBERO-Plus families
+        (``orbit``, ``distance``, ``yawpitch``) draw one camera from LIBERO-Plus's ranges about its pivot.
+        """
+        from r2c.libero.shifts import (
+            FAMILIES,
+            LIBERO_PLUS_PIVOT,
+            sample_plus,
+            shifted_pose,
+            table_target,
+            view_is_usable,
+        )
 
         surface = float(self._env.env.workspace_offset[2])
         target = table_target(T_nominal, surface)
+        family = FAMILIES.index(self.camera_family)
         rng = np.random.default_rng(
-            _seed(self.camera_seed, self.task_id, self._state_id, round(self.shift * 1000))
-        )
+            _seed(self.camera_seed, self.task_id, self._state_id, round(self.shift * 1000), family)
+            if family else _seed(self.camera_seed, self.task_id, self._state_id, round(self.shift * 1000))
+        )  # the shift family keeps the seed it always had: its cameras do not change
         for _ in range(CAMERA_TRIES):
-            T, _ = shifted_pose(T_nominal, target, self.shift, rng, surface)
+            if self.camera_family == "shift":
+                T, _ = shifted_pose(T_nominal, target, self.shift, rng, surface)
+            else:
+                T, _ = sample_plus(self.camera_family, T_nominal, np.asarray(LIBERO_PLUS_PIVOT), rng)
             self._move_camera(T)
             if view_is_usable(self._render_depth()[::-1], float(np.linalg.norm(target - T[:3, 3]))):
                 return T
-        raise R2CError(f"found no unblocked agentview camera {self.shift} m from the nominal one.")
+        what = f"{self.shift} m from the nominal one" if self.camera_family == "shift" else self.camera_family
+        raise R2CError(f"found no unblocked agentview camera {what}.")
 
     # -- references -----------------------------------------------------------------------------------------
     def _references(self) -> list[np.ndarray]:
@@ -362,7 +390,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         finally:
             self._resetting = False
         T_nominal = self._camera_pose()
-        T_cam = T_nominal if self.view == "nominal" or self.shift == 0 else self._place_camera(T_nominal)
+        T_cam = self._place_camera(T_nominal) if self.camera_moves else T_nominal
         self.T_dst_src = np.linalg.inv(T_nominal) @ T_cam
         self.camera_moved_m = float(np.linalg.norm(T_cam[:3, 3] - T_nominal[:3, 3]))
         if self.view not in ("nominal", "raw"):
@@ -390,7 +418,8 @@ class ShiftedLiberoEnv(LiberoEnv):
         """The current episode so far: task, initial state, camera move, success and what moved (JSON values)."""
         if self._tracker is None:
             return None
-        return {"task_id": self.task_id, "init_state": self._state_id, "shift": self.shift, "view": self.view,
+        return {"task_id": self.task_id, "init_state": self._state_id, "shift": self.shift,
+                "camera_family": self.camera_family, "view": self.view,
                 "pose": self.pose, "camera_moved_m": round(self.camera_moved_m, 4), **self._tracker.summary(),
                 **{k: v for k, v in self.view_report().items() if k in ("pose_ok", "pose_frame")}}  # fmt: skip
 

@@ -32,7 +32,7 @@ VIEWS = ("nominal", "raw", "rerender", "telea", "r2c", "r2c-ref")
 DEFAULT_SHIFTS = (0.0, 0.1, 0.3, 0.5, 0.7, 0.9)
 # (a, b): is view a better than view b on the same episodes?
 COMPARISONS = (("r2c-ref", "telea"), ("r2c-ref", "rerender"), ("r2c", "telea"), ("r2c-ref", "r2c"),
-               ("telea", "raw"))  # fmt: skip
+               ("telea", "raw"), ("r2c-ref", "raw"))  # fmt: skip
 CELLS_DIR = "cells"
 EPISODES_FILE = "episodes.jsonl"  # the env's account of every episode (objects lifted, placed; failure type)
 FAILURES = ("manipulation", "inconsistent", "no-attempt")
@@ -45,11 +45,17 @@ class Cell:
     view: str
     shift: float
     pose: str = "true"
+    camera_family: str = "shift"
+
+    @property
+    def camera(self) -> str:
+        """The column of the tables: the shift in metres ("0.5"), or a LIBERO-Plus family's name ("orbit")."""
+        return f"{self.shift:.1f}" if self.camera_family == "shift" else self.camera_family
 
     @property
     def name(self) -> str:
         suffix = "-est" if self.pose == "estimated" else ""
-        return f"{self.view}{suffix}@{self.shift:.1f}"
+        return f"{self.view}{suffix}@{self.camera}"
 
 
 @dataclass(frozen=True)
@@ -67,9 +73,16 @@ class BenchmarkConfig:
     camera_seed: int
     seed: int
     episode_length: int | None = None
+    families: tuple[str, ...] = ()
+
+    @property
+    def cameras(self) -> list[str]:
+        """The tables' columns: every shift, then every LIBERO-Plus family."""
+        return [f"{s:.1f}" for s in self.shifts] + list(self.families)
 
     def cells(self) -> list[Cell]:
-        """The grid: ``nominal`` once (no move), every other view at every shift and pose source."""
+        """The grid: ``nominal`` once (no move), every other view at every shift (and LIBERO-Plus camera family)
+        and pose source."""
         cells = [Cell("nominal", 0.0)] if "nominal" in self.views else []
         for shift in self.shifts:
             for view in self.views:
@@ -79,6 +92,14 @@ class BenchmarkConfig:
                     if pose == "estimated" and (view == "raw" or shift == 0.0):
                         continue
                     cells.append(Cell(view, shift, pose))
+        for family in self.families:
+            for view in self.views:
+                if view == "nominal":
+                    continue
+                for pose in self.poses:
+                    if pose == "estimated" and view == "raw":
+                        continue
+                    cells.append(Cell(view, 0.0, pose, family))
         return cells
 
 
@@ -94,6 +115,8 @@ def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path, episode_
         f"--eval.n_episodes={config.episodes}", "--eval.batch_size=1", f"--seed={config.seed}",
         f"--output_dir={output_dir}",
     ]  # fmt: skip
+    if cell.camera_family != "shift":
+        cmd.append(f"--env.camera_family={cell.camera_family}")
     if config.episode_length is not None:
         cmd.append(f"--env.episode_length={config.episode_length}")
     if episode_log is not None:
@@ -169,7 +192,7 @@ def summarise(
         if not runs:
             continue
         row = cell.name.split("@")[0]
-        key = f"{cell.shift:.1f}"
+        key = cell.camera
         hits, n = sum(runs.values()), len(runs)
         success.setdefault(row, {})[key] = round(hits / n, 4)
         interval.setdefault(row, {})[key] = [round(x, 4) for x in wilson_interval(hits, n)]
@@ -177,17 +200,17 @@ def summarise(
             values = [s for (t, _), s in runs.items() if t == task]
             per_task.setdefault(row, {}).setdefault(key, {})[str(task)] = round(sum(values) / len(values), 4)
     tests: dict[str, dict[str, dict[str, float | int]]] = {}
-    for shift in config.shifts:
+    for camera in config.cameras:
         for pose in config.poses:
             suffix = "-est" if pose == "estimated" else ""
             for a, b in COMPARISONS:
-                name_a = f"{a}{suffix if a != 'raw' else ''}@{shift:.1f}"
-                name_b = f"{b}{suffix if b != 'raw' else ''}@{shift:.1f}"
+                name_a = f"{a}{suffix if a != 'raw' else ''}@{camera}"
+                name_b = f"{b}{suffix if b != 'raw' else ''}@{camera}"
                 if name_a not in episodes or name_b not in episodes:
                     continue
                 common = sorted(set(episodes[name_a]) & set(episodes[name_b]))
                 result = mcnemar_exact([episodes[name_a][k] for k in common], [episodes[name_b][k] for k in common])
-                tests.setdefault(f"{a}{suffix} vs {b}{suffix if b != 'raw' else ''}", {})[f"{shift:.1f}"] = {
+                tests.setdefault(f"{a}{suffix} vs {b}{suffix if b != 'raw' else ''}", {})[camera] = {
                     **result, "n": len(common),
                 }
     failure_table: dict[str, dict[str, dict[str, int]]] = {}
@@ -200,8 +223,9 @@ def summarise(
 
 def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
     """Success per view (rows) and shift (columns) as a Markdown table, with the McNemar p-values below."""
-    keys = [f"{s:.1f}" for s in config.shifts]
-    lines = ["| view | " + " | ".join(f"{k} m" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    keys = config.cameras
+    heads = [f"{k} m" if k[0].isdigit() else k for k in keys]
+    lines = ["| view | " + " | ".join(heads) + " |", "|---" * (len(keys) + 1) + "|"]
     for row, values in summary["success"].items():
         cells = []
         for k in keys:
@@ -213,14 +237,14 @@ def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
         lines.append(f"| {row} | " + " | ".join(cells) + " |")
     if summary["mcnemar"]:
         lines += ["", "| paired test (exact McNemar p; a-only / b-only episodes) | "
-                  + " | ".join(f"{k} m" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]  # fmt: skip
+                  + " | ".join(heads) + " |", "|---" * (len(keys) + 1) + "|"]  # fmt: skip
         for name, values in summary["mcnemar"].items():
             cells = [f"{values[k]['p']:.3g} ({values[k]['a_only']}/{values[k]['b_only']})" if k in values else ""
                      for k in keys]  # fmt: skip
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     if any(sum(c.values()) for row in summary.get("failures", {}).values() for c in row.values()):
         lines += ["", "| failures (manipulation / inconsistent / no attempt) | "
-                  + " | ".join(f"{k} m" for k in keys) + " |", "|---" * (len(keys) + 1) + "|"]  # fmt: skip
+                  + " | ".join(heads) + " |", "|---" * (len(keys) + 1) + "|"]  # fmt: skip
         for row, values in summary["failures"].items():
             cells = ["/".join(str(values[k][f]) for f in FAILURES) if k in values else "" for k in keys]
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
@@ -228,7 +252,7 @@ def markdown_table(summary: dict[str, Any], config: BenchmarkConfig) -> str:
 
 
 # Settings that only choose which cells run; a results folder can be extended along them.
-GRID_FIELDS = frozenset({"views", "shifts", "poses"})
+GRID_FIELDS = frozenset({"views", "shifts", "poses", "families"})
 
 
 def run(config: BenchmarkConfig, out: Path, workers: int = 2, quiet: bool = False) -> dict[str, Any]:
@@ -270,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--task-ids", nargs="+", type=int, default=list(range(10)))
     parser.add_argument("--episodes", type=int, default=20, help="episodes per task and cell (initial states 0..N-1)")
     parser.add_argument("--shifts", nargs="+", type=float, default=list(DEFAULT_SHIFTS))
+    parser.add_argument("--families", nargs="+", default=[], choices=("orbit", "distance", "yawpitch"),
+                        help="LIBERO-Plus camera perturbations to add beside the shifts (drawn from its ranges)")
     parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
     parser.add_argument("--poses", nargs="+", default=["true"], choices=["true", "estimated"])
     parser.add_argument("--size", type=int, default=128, help="observation height and width (the policy's)")
@@ -294,7 +320,7 @@ def main(argv: Sequence[str]) -> int:
         policy = str(Path(policy).resolve())
     config = BenchmarkConfig(
         policy, args.suite, tuple(args.task_ids), args.episodes, tuple(args.shifts), tuple(args.views),
-        tuple(args.poses), args.size, args.camera_seed, args.seed, args.episode_length,
+        tuple(args.poses), args.size, args.camera_seed, args.seed, args.episode_length, tuple(args.families),
     )  # fmt: skip
     run(config, args.out, workers=args.workers, quiet=args.quiet)
     return 0
