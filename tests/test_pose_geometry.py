@@ -261,3 +261,28 @@ def test_estimated_pose_condition_uses_reference_depths() -> None:
     assert report["pose_ok"] and report["pose_frame"] == 0
     assert report["rotation_error_deg"] < 0.3 and report["translation_error_m"] < 0.005
     assert cond(RGBD(rgb, depth, K, np.linalg.inv(T_mov))).shape == (*SIZE, 3)
+
+
+@pytest.mark.slow  # LeRobot's import and depth-video decoding: ~10-30 s here
+def test_pose_estimate_command_reads_references_from_a_lerobot_dataset(tmp_path: Path) -> None:
+    """``--dataset`` takes the references (RGB, depth, intrinsics) from episodes of a recording: a later frame of
+    the same static camera comes out at the identity."""
+    pytest.importorskip("lerobot")
+    from r2c.data.lerobot_source import open_source, read_depth, read_frames, read_intrinsics
+
+    root = Path(__file__).resolve().parents[1] / "datasets" / "examples" / "libero-mini"
+    dataset = open_source(None, root)
+    src = dataset.episode_source(0, dataset.resolve_camera("observation.images.agentview"), with_depth=True)
+    rgb = next(iter(read_frames(src, [20], None)))[1]
+    np.save(tmp_path / "moved.npy", read_depth(src, [20], rgb.shape[:2])[0].astype(np.float32))
+    cv2.imwrite(str(tmp_path / "moved.png"), rgb[:, :, ::-1])
+    k = read_intrinsics(src, [20])[0].tolist()
+    (tmp_path / "cams.json").write_text(json.dumps({"K_src": k, "K_dst": k, "dst_size": list(rgb.shape[:2])}))
+    out = tmp_path / "cal.json"
+    cams = str(tmp_path / "cams.json")
+    argv = ["pose", "estimate", "--rgb", str(tmp_path / "moved.png"), "--depth", str(tmp_path / "moved.npy"),
+            "--dataset", str(root), "--episodes", "0", "--intrinsics", cams, "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    rot, trans = pose_error(np.array(json.loads(out.read_text())["T_dst_src"]), np.eye(4))
+    assert rot < 0.2 and trans < 0.005
+    assert main([*argv[:-6], "--episodes", "99", *argv[-4:]]) != 0  # an episode the dataset does not hold

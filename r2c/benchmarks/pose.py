@@ -245,7 +245,11 @@ def summarise(rows: list[dict[str, Any]], min_confidence: float | None = None) -
                 "median_trans_mm": float(np.median([r["trans_m"] for r in acc]) * 1e3) if acc else None,
                 "within_1deg_2cm": len(right) / len(group),
                 "accepted_wrong": len(wrong) / len(group),
-                "reachable": sum(bool(r.get("reachable")) for r in group) / len(group),
+                "reachable": (
+                    sum(bool(r.get("reachable")) for r in group) / len(group)
+                    if any("reachable" in r for r in group)
+                    else None
+                ),
                 "median_ms": float(np.median([r["ms"] for r in group])),
                 "psnr_est": float(np.mean([p[0] for p in pairs])) if pairs else None,
                 "psnr_true": float(np.mean([p[1] for p in pairs])) if pairs else None,
@@ -281,7 +285,7 @@ def markdown(summary: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {s['displacement']} | {s['views']} | {s['accepted']:.0%} | {_fmt(s['median_rot_deg'], '.2f')} deg / "
             f"{_fmt(s['median_trans_mm'], '.1f')} mm | {s['within_1deg_2cm']:.0%} | {s['accepted_wrong']:.1%} | "
-            f"{s['reachable']:.0%} | "
+            f"{_fmt(s['reachable'], '.0%')} | "
             f"{_fmt(s['psnr_est'], '.2f')} / {_fmt(s['psnr_true'], '.2f')} | {s['median_ms']:.0f} |"
         )
     return "\n".join(lines)
@@ -341,7 +345,7 @@ def main(argv: Sequence[str]) -> int:
     )
     print(markdown(summary))
     if appearance is not None:
-        print("\nthe appearance path alone on the same references (its own verdict; PSNR and reachable not measured):")
+        print("\nthe appearance path alone on the same references (its own verdict):")
         print(markdown(appearance))
     if args.json is not None:
         atomic_write_json(
