@@ -52,6 +52,7 @@ _EXPORTS: dict[str, str] = {
     "TrackStatus": "r2c.runtime.pose",
     "TrackStep": "r2c.runtime.pose",
     "pose_error": "r2c.runtime.pose",
+    "RegistrationConfig": "r2c.runtime.registration",
     "CharucoSpec": "r2c.runtime.charuco",
     "estimate_pose_charuco": "r2c.runtime.charuco",
     "board_pose": "r2c.runtime.charuco",
