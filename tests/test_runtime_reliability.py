@@ -315,7 +315,7 @@ def test_estimate_pose_cache_is_safe_across_threads(monkeypatch: pytest.MonkeyPa
             return value
 
     class FakeEstimator:
-        def __init__(self, references, K_dst, config=None) -> None:
+        def __init__(self, references, K_dst, config=None, reference_depths=None) -> None:
             self.key = int(references[0][0, 0, 0])
 
         def estimate(self, rgb, depth, K_src):
