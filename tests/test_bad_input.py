@@ -369,7 +369,7 @@ def test_pose_frame_is_the_frame_the_retry_ran_on(monkeypatch: pytest.MonkeyPatc
 
     calls: list[int] = []
 
-    def fake_estimate(rgb, depth, K_src, references, K_dst):  # accepts from the second try on
+    def fake_estimate(rgb, depth, K_src, references, K_dst, reference_depths=None):  # accepts from the second try on
         calls.append(len(calls))
         ok = len(calls) > 1
         return PoseEstimate(np.eye(4), ok, 1.0 if ok else 0.0, "accepted" if ok else "refused: stub")
