@@ -10,10 +10,13 @@ end-effector path, or rejects the chunk.
 
 LeRobot's LIBERO policies command relative OSC deltas, not states. For ETCA to compare a chunk with what the
 robot did, each chunk is given the end-effector path it implies: the position at capture plus the running sum
-of the position deltas times robosuite's OSC scale (:data:`r2c.libero.motion.OSC_POS_SCALE` metres per unit,
-the same model the scripted expert plans with). A chunk row is then ``[x, y, z, a_0..a_6]``: ETCA matches
-columns 0-2 against the measured path, the robot executes columns 3-9. Row 0 is the capture state with a zero
-delta, because the executor starts a chunk after its row 0.
+of the position deltas times robosuite's OSC scale (:data:`r2c.libero.motion.OSC_POS_SCALE` metres per unit)
+times a tracking gain. The arm covers far less than the commanded offset in one 50 ms step (about a fifth of
+it, fitted on the scripted expert's episodes: :data:`DEFAULT_GAIN`), and the share changes with the motion, so
+the gain is re-fitted from the last :data:`GAIN_WINDOW` executed steps (least squares of the measured motion on
+the commanded one) whenever the arm moved enough to tell. A chunk row is then ``[x, y, z, a_0..a_6]``: ETCA
+matches columns 0-2 against the measured path, the robot executes columns 3-9. Row 0 is the capture state with
+a zero delta, because the executor starts a chunk after its row 0.
 
 Each simulated tick is one 20 Hz control step; a tick with no row to execute holds the arm (zero delta, the last
 gripper command) and counts as idle. Every method gets the same budget of control steps (``--budget`` times
@@ -35,6 +38,9 @@ import numpy as np
 from r2c.errors import R2CError
 
 METHODS = ("sync", "skip", "etca")
+DEFAULT_GAIN = 0.19  # measured motion per commanded OSC offset, least squares over a scripted expert episode
+GAIN_WINDOW = 20  # executed steps the gain is fitted on
+MIN_GAIN_MOTION = 0.01  # metres of commanded motion in the window below which the fit keeps the last gain
 PATH_COLUMNS = (0, 1, 2)  # chunk columns holding the implied end-effector position (metres)
 ACTION_DIM = 7
 
@@ -100,7 +106,7 @@ class LeRobotChunker:
         batch["task"] = [task]
         batch = self.pre(self.env_pre(batch))
         eef = np.asarray(observation["robot_state"]["eef"]["pos"], dtype=np.float64)
-        return {"batch": batch, "eef": eef}
+        return {"batch": batch, "eef": eef, "gain": DEFAULT_GAIN}
 
     def __call__(self, prepared: dict[str, Any]) -> np.ndarray:
         import torch
@@ -110,7 +116,7 @@ class LeRobotChunker:
             chunk = self.policy.predict_action_chunk(prepared["batch"])  # (1, N, 7), normalised
             rows = [self.env_post({ACTION: self.post(chunk[:, i])})[ACTION] for i in range(chunk.shape[1])]
         actions = torch.cat(rows).float().cpu().numpy()
-        return chunk_with_path(actions, prepared["eef"], self.pos_scale)
+        return chunk_with_path(actions, prepared["eef"], self.pos_scale * float(prepared["gain"]))
 
 
 class EnvRobot:
@@ -126,9 +132,23 @@ class EnvRobot:
         self._gripper = -1.0  # LIBERO starts with the gripper open
         self._carry = 0.0
         self.done = False
+        self.gain = DEFAULT_GAIN
+        self._moves: list[tuple[np.ndarray, np.ndarray]] = []  # (measured, commanded) motion of executed steps
 
     def observe(self) -> dict[str, Any]:
-        return self.chunker.prepare(self.observation, self.env.task_description)
+        prepared = self.chunker.prepare(self.observation, self.env.task_description)
+        prepared["gain"] = self.gain
+        return prepared
+
+    def _fit_gain(self) -> None:
+        """Least-squares gain of the measured end-effector motion on the commanded one, last GAIN_WINDOW steps."""
+        moves = self._moves[-GAIN_WINDOW:]
+        measured = np.array([m for m, _ in moves])
+        commanded = np.array([c for _, c in moves])
+        if float(np.linalg.norm(commanded, axis=1).sum()) < MIN_GAIN_MOTION:
+            return  # the arm was told to hold still: nothing to fit, keep the last gain
+        denom = float((commanded * commanded).sum())
+        self.gain = float(np.clip((measured * commanded).sum() / denom, 0.02, 1.0))
 
     def read_joints(self) -> np.ndarray:
         return np.asarray(self.observation["robot_state"]["eef"]["pos"], dtype=np.float64)
@@ -151,7 +171,12 @@ class EnvRobot:
                 action = self._command
                 self._gripper = float(action[6])
             self._command = None  # a relative command is one step's motion: never repeated
+            before = self.read_joints()
             self.observation, _, terminated, _, info = self.env.step(action.astype(np.float32))
+            self._moves.append((self.read_joints() - before, self.chunker.pos_scale * action[:3]))
+            if len(self._moves) > GAIN_WINDOW:
+                self._moves.pop(0)
+            self._fit_gain()
             self.steps += 1
             if info.get("is_success"):
                 self.success_step = self.steps
