@@ -66,3 +66,19 @@ def test_execution_refuses_bad_input(tmp_path: Path) -> None:
         main(["--policy", str(tmp_path), "--out", str(tmp_path / "o"), "--view", "blurred"])
     with pytest.raises(R2CError, match="--episodes must be"):
         main(["--policy", str(tmp_path), "--out", str(tmp_path / "o"), "--episodes", "0"])
+
+
+def test_tracking_gain_is_fitted_from_the_executed_steps() -> None:
+    from types import SimpleNamespace
+
+    from r2c.libero.lerobot_execution import DEFAULT_GAIN, GAIN_WINDOW, EnvRobot
+
+    robot = EnvRobot(env=None, chunker=SimpleNamespace(pos_scale=0.05), observation={}, max_steps=10)
+    assert robot.gain == DEFAULT_GAIN
+    robot._moves = [(np.zeros(3), np.zeros(3))] * 5  # holding still: nothing to fit
+    robot._fit_gain()
+    assert robot.gain == DEFAULT_GAIN
+    commanded = np.array([0.05, 0.0, 0.0])
+    robot._moves = [(0.3 * commanded, commanded)] * GAIN_WINDOW  # the arm covers 30 % of each commanded offset
+    robot._fit_gain()
+    assert robot.gain == pytest.approx(0.3)
