@@ -69,7 +69,7 @@ def test_libero_plus_camera_families_are_columns_beside_the_shifts() -> None:
     assert summary["success"]["raw"] == {"0.5": 0.75, "orbit": 0.25, "yawpitch": 0.75}
     assert summary["mcnemar"]["r2c-ref vs raw"]["orbit"]["a_only"] == 2
     header = markdown_table(summary, cfg).splitlines()[0]
-    assert header == "| view | 0.5 m | orbit | yawpitch |"
+    assert header == "| view | 0.0 m | 0.5 m | orbit | yawpitch |"  # the nominal camera gets its column
 
 
 def test_summary_pairs_episodes_of_views_at_the_same_shift() -> None:

@@ -77,8 +77,11 @@ class BenchmarkConfig:
 
     @property
     def cameras(self) -> list[str]:
-        """The tables' columns: every shift, then every LIBERO-Plus family."""
-        return [f"{s:.1f}" for s in self.shifts] + list(self.families)
+        """The tables' columns: 0.0 (the nominal camera, when it runs), every shift, then every LIBERO-Plus family."""
+        shifts = [f"{s:.1f}" for s in self.shifts]
+        if "nominal" in self.views and "0.0" not in shifts:
+            shifts.insert(0, "0.0")
+        return shifts + list(self.families)
 
     def cells(self) -> list[Cell]:
         """The grid: ``nominal`` once (no move), every other view at every shift (and LIBERO-Plus camera family)
