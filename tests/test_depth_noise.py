@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -209,8 +210,31 @@ def test_shift_set_flag_recorded() -> None:
 
 
 def test_modules_import_without_torch() -> None:
-    code = (
-        "import sys; sys.modules['torch'] = None\n"
-        "import r2c.data.depth_noise, r2c.runtime.depth_clean\n"
-    )
+    code = "import sys; sys.modules['torch'] = None\nimport r2c.data.depth_noise, r2c.runtime.depth_clean\n"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_bench_depth_scores_restorepipelines_own_rerender(tmp_path: Path) -> None:
+    """The bench re-renders as RestorePipeline does by default; --splat gives the plain splat's other figures."""
+    import inspect
+
+    from r2c.benchmarks import depth as bench
+    from r2c.runtime import RestorePipeline
+
+    defaults = inspect.signature(RestorePipeline.__init__).parameters
+    assert bench.PIPELINE_RERENDER.visibility_check == defaults["visibility_check"].default
+    assert bench.PIPELINE_RERENDER.interpolation == defaults["interpolation"].default
+    shifts = Path(__file__).resolve().parents[1] / "datasets" / "examples" / "shifts-mini"
+    figures = {}
+    for name, extra in (("pipeline", []), ("splat", ["--splat"])):
+        out = tmp_path / f"{name}.json"
+        assert bench.main([str(shifts), "--family", "shift", "--json", str(out), *extra]) == 0
+        figures[name] = json.loads(out.read_text())
+    pipe = {(v["scene"], v["item"]): v for v in figures["pipeline"]["views"]}
+    splat = {(v["scene"], v["item"]): v for v in figures["splat"]["views"]}
+    assert pipe.keys() == splat.keys()
+    moved = [k for k, v in pipe.items() if v["displacement"] > 0]
+    assert moved
+    # The visibility check turns pixels a hidden surface may cover into holes: never fewer holes than the splat.
+    assert all(pipe[k]["clean_holes"] >= splat[k]["clean_holes"] for k in moved)
+    assert any(abs(pipe[k]["clean"] - splat[k]["clean"]) > 1e-3 for k in moved)

@@ -1,14 +1,18 @@
 """`r2c bench depth SHIFTSET`: what real depth costs the re-render, and what depth cleaning wins back.
 
-For every view of a shift set the shifted RGB-D is re-rendered into the nominal camera
-(:func:`r2c.runtime.reproject`) and its holes inpainted with OpenCV Telea (``r2c eval``'s classical baseline; no
-model needed), then scored against G0 with PSNR, three times: with the set's clean simulator depth, with that
-depth corrupted by :mod:`r2c.data.depth_noise` at ``--severity`` (seeded per view), and with the noisy depth
+For every view of a shift set the shifted RGB-D is re-rendered into the nominal camera as
+:class:`r2c.runtime.RestorePipeline` re-renders it (:func:`r2c.runtime.reproject` with the visibility check and
+bilinear colour: :data:`PIPELINE_RERENDER`) and its holes inpainted with OpenCV Telea (``r2c eval``'s classical
+baseline; no model needed), then scored against G0 with PSNR, three times: with the set's clean simulator depth, with
+that depth corrupted by :mod:`r2c.data.depth_noise` at ``--severity`` (seeded per view), and with the noisy depth
 passed through :func:`r2c.runtime.depth_clean.clean_depth` first. Per displacement it prints the three PSNRs
 and the share of the noise's cost that cleaning recovers, ``(cleaned - noisy) / (clean - noisy)``, plus the
 cleaning time per frame.
 
     r2c bench depth SHIFTSET [--severity 0.5] [--family shift] [--seed 0] [--edge-fill guided] [--json FILE]
+
+``--splat`` scores the plain z-buffer splat instead (nearest colour, no visibility check: what this bench measured
+up to release 0.2.0).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +37,18 @@ from r2c.runtime.depth_clean import EDGE_FILLS, DepthCleanConfig, clean_depth
 from r2c.runtime.reproject import reproject
 
 CASES = ("clean", "noisy", "cleaned")
+
+
+@dataclass(frozen=True)
+class Rerender:
+    """How the bench re-renders: :func:`reproject`'s visibility check and colour interpolation."""
+
+    visibility_check: bool
+    interpolation: str
+
+
+PIPELINE_RERENDER = Rerender(visibility_check=True, interpolation="bilinear")  # RestorePipeline's defaults
+SPLAT_RERENDER = Rerender(visibility_check=False, interpolation="nearest")  # this bench up to 0.2.0
 PSNR_CAP_DB = 100.0  # as r2c.evaluation.metrics: identical images would be infinite
 
 
@@ -41,15 +58,21 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return PSNR_CAP_DB if mse <= 10 ** (-PSNR_CAP_DB / 10) else -10.0 * math.log10(mse)
 
 
-def _score(view: Any, depth: np.ndarray) -> tuple[float, float]:
+def _score(view: Any, depth: np.ndarray, rerender: Rerender) -> tuple[float, float]:
     """(Telea-inpainted re-render PSNR against G0, hole share) for one depth map of the view."""
     h, w = view.nominal_rgb.shape[:2]
-    render = reproject(view.shifted_rgb, depth, view.K_src, view.K_dst, view.T_dst_src, (h, w))
+    render = reproject(view.shifted_rgb, depth, view.K_src, view.K_dst, view.T_dst_src, (h, w),
+        visibility_check=rerender.visibility_check, interpolation=rerender.interpolation,
+    )  # fmt: skip
     return psnr(telea(render.image, ~render.valid), view.nominal_rgb), float(1.0 - render.valid.mean())
 
 
 def run(
-    shiftset: ShiftSet, severity: float, seed: int, clean_config: DepthCleanConfig
+    shiftset: ShiftSet,
+    severity: float,
+    seed: int,
+    clean_config: DepthCleanConfig,
+    rerender: Rerender = PIPELINE_RERENDER,
 ) -> dict[str, Any]:
     """Per-view PSNRs of the three cases and the cleaning times (wall-clock and CPU ms)."""
     views: list[dict[str, Any]] = []
@@ -66,7 +89,7 @@ def run(
             "displacement": displacement_bin(view.displacement), "noise": drawn,
         }  # fmt: skip
         for case, depth in zip(CASES, (view.depth, noisy, cleaned), strict=True):
-            row[case], row[f"{case}_holes"] = _score(view, depth)
+            row[case], row[f"{case}_holes"] = _score(view, depth, rerender)
         views.append(row)
     return {"views": views, "clean_ms": clean_ms, "clean_cpu_ms": clean_cpu_ms}
 
@@ -126,6 +149,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-hole", type=int, default=None, help="largest hole filled, pixels (default 0.5 %% of the image)"
     )
     parser.add_argument("--no-flying", action="store_true", help="skip the flying-pixel pass of the cleaning")
+    parser.add_argument(
+        "--splat", action="store_true",
+        help="score the plain splat (nearest colour, no visibility check; this bench up to 0.2.0) instead of "
+        "RestorePipeline's re-render",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="also write per-view figures as JSON")
     return parser
 
@@ -139,12 +167,14 @@ def main(argv: Sequence[str]) -> int:
     if not len(shiftset):
         raise R2CError(f"{args.shiftset} holds no views of family {args.family!r} ({shiftset.holdings()}).")
     config = DepthCleanConfig(edge_fill=args.edge_fill, max_hole=args.max_hole, remove_flying=not args.no_flying)
-    result = run(shiftset, args.severity, args.seed, config)
+    rerender = SPLAT_RERENDER if args.splat else PIPELINE_RERENDER
+    result = run(shiftset, args.severity, args.seed, config, rerender)
     rows = summarise(result["views"])
     ms, cpu = np.asarray(result["clean_ms"]), np.asarray(result["clean_cpu_ms"])
     h, w = shiftset.size
     print(f"{args.shiftset}: {len(shiftset)} views at {h}x{w}, depth noise severity {args.severity}, seed {args.seed}")
-    print("re-render + Telea PSNR (dB) against G0; recovered = (cleaned - noisy) / (clean - noisy)\n")
+    how = "plain splat" if args.splat else "RestorePipeline's re-render (visibility check, bilinear colour)"
+    print(f"{how} + Telea PSNR (dB) against G0; recovered = (cleaned - noisy) / (clean - noisy)\n")
     print(table(rows))
     print(
         f"\nclean_depth per frame: wall median {np.median(ms):.2f} ms (p90 {np.percentile(ms, 90):.2f}), CPU median "
