@@ -25,7 +25,7 @@ from r2c.runtime.reference import load_reference
 from r2c.runtime.reproject import IMPLAUSIBLE_DEPTH_M, _check_size, scale_intrinsics
 
 REGISTRY_NAME = "r2c_restore"
-# Where the shifted camera's pose comes from. Only the calibration today; pose estimation
+# Where the shifted camera's pose comes from. Only the calibration in this release; pose estimation
 # (r2c.runtime.estimate_pose from the live RGB-D and reference frames) will be another value here.
 POSE_SOURCES = ("calibration",)
 DEPTH_UNITS = {"m": 1.0, "mm": 1e-3}
