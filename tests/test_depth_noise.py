@@ -220,10 +220,12 @@ def test_bench_depth_scores_restorepipelines_own_rerender(tmp_path: Path) -> Non
 
     from r2c.benchmarks import depth as bench
     from r2c.runtime import RestorePipeline
+    from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK
 
     defaults = inspect.signature(RestorePipeline.__init__).parameters
-    assert bench.PIPELINE_RERENDER.visibility_check == defaults["visibility_check"].default
-    assert bench.PIPELINE_RERENDER.interpolation == defaults["interpolation"].default
+    assert (RUNTIME_VISIBILITY_CHECK, RUNTIME_INTERPOLATION) == (True, "bilinear")
+    assert defaults["visibility_check"].default == RUNTIME_VISIBILITY_CHECK
+    assert defaults["interpolation"].default == RUNTIME_INTERPOLATION
     shifts = Path(__file__).resolve().parents[1] / "datasets" / "examples" / "shifts-mini"
     figures = {}
     for name, extra in (("pipeline", []), ("splat", ["--splat"])):

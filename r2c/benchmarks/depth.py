@@ -2,10 +2,10 @@
 
 For every view of a shift set the shifted RGB-D is re-rendered into the nominal camera as
 :class:`r2c.runtime.RestorePipeline` re-renders it (:func:`r2c.runtime.reproject` with the visibility check and
-bilinear colour: :data:`PIPELINE_RERENDER`) and its holes inpainted with OpenCV Telea (``r2c eval``'s classical
-baseline; no model needed), then scored against G0 with PSNR, three times: with the set's clean simulator depth, with
-that depth corrupted by :mod:`r2c.data.depth_noise` at ``--severity`` (seeded per view), and with the noisy depth
-passed through :func:`r2c.runtime.depth_clean.clean_depth` first. Per displacement it prints the three PSNRs
+bilinear colour: ``r2c.runtime.reproject.RUNTIME_*``) and its holes inpainted with OpenCV Telea (``r2c eval``'s
+classical baseline; no model needed), then scored against G0 with PSNR, three times: with the set's clean simulator
+depth, with that depth corrupted by :mod:`r2c.data.depth_noise` at ``--severity`` (seeded per view), and with the noisy
+depth passed through :func:`r2c.runtime.depth_clean.clean_depth` first. Per displacement it prints the three PSNRs
 and the share of the noise's cost that cleaning recovers, ``(cleaned - noisy) / (clean - noisy)``, plus the
 cleaning time per frame.
 
@@ -22,7 +22,6 @@ import math
 import time
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,21 +33,10 @@ from r2c.errors import R2CError
 from r2c.evaluation.evaluate import displacement_bin, telea
 from r2c.evaluation.shiftset import ShiftSet
 from r2c.runtime.depth_clean import EDGE_FILLS, DepthCleanConfig, clean_depth
-from r2c.runtime.reproject import reproject
+from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK, reproject
 
 CASES = ("clean", "noisy", "cleaned")
 
-
-@dataclass(frozen=True)
-class Rerender:
-    """How the bench re-renders: :func:`reproject`'s visibility check and colour interpolation."""
-
-    visibility_check: bool
-    interpolation: str
-
-
-PIPELINE_RERENDER = Rerender(visibility_check=True, interpolation="bilinear")  # RestorePipeline's defaults
-SPLAT_RERENDER = Rerender(visibility_check=False, interpolation="nearest")  # this bench up to 0.2.0
 PSNR_CAP_DB = 100.0  # as r2c.evaluation.metrics: identical images would be infinite
 
 
@@ -58,11 +46,14 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return PSNR_CAP_DB if mse <= 10 ** (-PSNR_CAP_DB / 10) else -10.0 * math.log10(mse)
 
 
-def _score(view: Any, depth: np.ndarray, rerender: Rerender) -> tuple[float, float]:
-    """(Telea-inpainted re-render PSNR against G0, hole share) for one depth map of the view."""
+def _score(view: Any, depth: np.ndarray, splat: bool) -> tuple[float, float]:
+    """(Telea-inpainted re-render PSNR against G0, hole share) for one depth map of the view.
+
+    ``splat``: reproject's plain z-buffer splat instead of the runtime's re-render."""
     h, w = view.nominal_rgb.shape[:2]
     render = reproject(view.shifted_rgb, depth, view.K_src, view.K_dst, view.T_dst_src, (h, w),
-        visibility_check=rerender.visibility_check, interpolation=rerender.interpolation,
+        visibility_check=False if splat else RUNTIME_VISIBILITY_CHECK,
+        interpolation="nearest" if splat else RUNTIME_INTERPOLATION,
     )  # fmt: skip
     return psnr(telea(render.image, ~render.valid), view.nominal_rgb), float(1.0 - render.valid.mean())
 
@@ -72,7 +63,7 @@ def run(
     severity: float,
     seed: int,
     clean_config: DepthCleanConfig,
-    rerender: Rerender = PIPELINE_RERENDER,
+    splat: bool = False,
 ) -> dict[str, Any]:
     """Per-view PSNRs of the three cases and the cleaning times (wall-clock and CPU ms)."""
     views: list[dict[str, Any]] = []
@@ -89,7 +80,7 @@ def run(
             "displacement": displacement_bin(view.displacement), "noise": drawn,
         }  # fmt: skip
         for case, depth in zip(CASES, (view.depth, noisy, cleaned), strict=True):
-            row[case], row[f"{case}_holes"] = _score(view, depth, rerender)
+            row[case], row[f"{case}_holes"] = _score(view, depth, splat)
         views.append(row)
     return {"views": views, "clean_ms": clean_ms, "clean_cpu_ms": clean_cpu_ms}
 
@@ -167,8 +158,7 @@ def main(argv: Sequence[str]) -> int:
     if not len(shiftset):
         raise R2CError(f"{args.shiftset} holds no views of family {args.family!r} ({shiftset.holdings()}).")
     config = DepthCleanConfig(edge_fill=args.edge_fill, max_hole=args.max_hole, remove_flying=not args.no_flying)
-    rerender = SPLAT_RERENDER if args.splat else PIPELINE_RERENDER
-    result = run(shiftset, args.severity, args.seed, config, rerender)
+    result = run(shiftset, args.severity, args.seed, config, splat=args.splat)
     rows = summarise(result["views"])
     ms, cpu = np.asarray(result["clean_ms"]), np.asarray(result["clean_cpu_ms"])
     h, w = shiftset.size

@@ -125,13 +125,13 @@ def live_view(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, str] | 
         if missing:
             raise R2CError(f"--rgb, --depth and --calibration go together: give {', '.join(missing)} too.")
         from r2c.runtime.pipeline import Calibration
-        from r2c.runtime.reproject import reproject
+        from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK, reproject
 
         cal = Calibration.load(args.calibration)
         rgb, depth = _read_rgb(args.rgb, "--rgb"), read_depth(args.depth)
         # As RestorePipeline re-renders by default, so the chosen frame is judged on what the model will get.
         result = reproject(rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size,
-                           visibility_check=True, interpolation="bilinear")
+                           visibility_check=RUNTIME_VISIBILITY_CHECK, interpolation=RUNTIME_INTERPOLATION)
         return result.image, result.valid, f"{args.rgb} re-rendered with {args.calibration}"
     return None
 

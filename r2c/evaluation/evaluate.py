@@ -30,7 +30,7 @@ from r2c.runtime.inpaint import telea as telea
 from r2c.runtime.keep_valid import KEEP_VALID_BELOW
 from r2c.runtime.pipeline import restore_rendered
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
-from r2c.runtime.reproject import reproject
+from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK, reproject
 from r2c.runtime.restorer import Restorer
 from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
 
@@ -127,8 +127,8 @@ def _grid(images: list[np.ndarray]) -> np.ndarray:
 def evaluate(
     shiftset: ShiftSet, restorer: Restorer | None, out: Path, grids_per_group: int = 1,
     min_reference_agreement: float = MIN_REFERENCE_AGREEMENT, fallback: Restorer | None = None,
-    visibility_check: bool = True,
-    interpolation: str = "bilinear",
+    visibility_check: bool = RUNTIME_VISIBILITY_CHECK,
+    interpolation: str = RUNTIME_INTERPOLATION,
     shading: ShadingConfig | None = DEFAULT_SHADING,
     keep_valid_below: float = KEEP_VALID_BELOW,
 ) -> list[Row]:

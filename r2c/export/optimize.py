@@ -192,7 +192,7 @@ def calibration_feeds(
     from r2c.evaluation.shiftset import ShiftSet
     from r2c.runtime.pipeline import restore_rendered
     from r2c.runtime.reference import usable_reference
-    from r2c.runtime.reproject import reproject
+    from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK, reproject
     from r2c.runtime.restorer import Restorer
 
     restorer = Restorer(source, threads=1, providers=["CPUExecutionProvider"])
@@ -217,7 +217,7 @@ def calibration_feeds(
         view = shifts[index]
         h, w = view.nominal_rgb.shape[:2]
         render = reproject(view.shifted_rgb, view.depth, view.K_src, view.K_dst, view.T_dst_src, (h, w),
-                           visibility_check=True, interpolation="bilinear")  # fmt: skip
+                           visibility_check=RUNTIME_VISIBILITY_CHECK, interpolation=RUNTIME_INTERPOLATION)  # fmt: skip
         reference = None
         if "reference" in restorer.inputs and view.references and k % 4 != 3:
             reference = usable_reference(render.image, render.valid, view.references[0])[0]

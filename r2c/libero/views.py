@@ -20,7 +20,7 @@ from r2c.runtime.inpaint import telea
 from r2c.runtime.pipeline import Calibration, RestorePipeline
 from r2c.runtime.pose import estimate_pose, pose_error
 from r2c.runtime.reference import pick_reference
-from r2c.runtime.reproject import reproject
+from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK, reproject
 from r2c.runtime.restorer import Restorer
 
 # Restoration methods; each may run with the true or the estimated camera pose.
@@ -164,9 +164,8 @@ class ViewCondition:
             self.report.raw_frames += 1
             return view.rgb
         if self.method in ("telea", "rerender"):
-            # The runtime's re-render, as RestorePipeline makes it (visibility check, bilinear colours).
-            rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size, visibility_check=True,
-                                 interpolation="bilinear")
+            rendered = reproject(view.rgb, view.depth, self.K, self.K, self._T, self.size,
+                                 visibility_check=RUNTIME_VISIBILITY_CHECK, interpolation=RUNTIME_INTERPOLATION)
             return rendered.image if self.method == "rerender" else telea(rendered.image, ~rendered.valid)
         assert self._pipeline is not None
         result = self._pipeline.step(view.rgb, view.depth)

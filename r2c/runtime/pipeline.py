@@ -22,7 +22,15 @@ from r2c.errors import R2CError
 from r2c.runtime.depth_clean import DepthCleanConfig, clean_depth
 from r2c.runtime.keep_valid import KEEP_VALID_BELOW, keep_valid_pixels
 from r2c.runtime.reference import MIN_REFERENCE_AGREEMENT, usable_reference
-from r2c.runtime.reproject import INTERPOLATIONS, Reprojection, _check_images, _check_size, reproject
+from r2c.runtime.reproject import (
+    INTERPOLATIONS,
+    RUNTIME_INTERPOLATION,
+    RUNTIME_VISIBILITY_CHECK,
+    Reprojection,
+    _check_images,
+    _check_size,
+    reproject,
+)
 from r2c.runtime.restorer import Restorer
 from r2c.runtime.shading import DEFAULT_SHADING, ShadingConfig, correct_shading
 
@@ -227,8 +235,8 @@ class RestorePipeline:
         *,
         max_gap: int = 2,
         depth_tolerance: float = 0.03,
-        visibility_check: bool = True,
-        interpolation: str = "bilinear",
+        visibility_check: bool = RUNTIME_VISIBILITY_CHECK,
+        interpolation: str = RUNTIME_INTERPOLATION,
         threads: int | None = None,
         reference: np.ndarray | None = None,
         reference_min_agreement: float = MIN_REFERENCE_AGREEMENT,

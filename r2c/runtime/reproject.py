@@ -53,6 +53,10 @@ _HIGH = 1 if np.little_endian else 0
 IMPLAUSIBLE_DEPTH_M = 20.0
 # How a re-rendered pixel gets its colour (see reproject's ``interpolation``).
 INTERPOLATIONS = ("nearest", "bilinear")
+# The runtime's re-render (RestorePipeline's defaults): the visibility check and sub-pixel colour. Whatever must
+# judge what the runtime shows (evaluation, benchmarks, reference picking) reads these instead of repeating them.
+RUNTIME_VISIBILITY_CHECK = True
+RUNTIME_INTERPOLATION = "bilinear"
 
 
 class DepthUnitWarning(UserWarning):
