@@ -286,3 +286,54 @@ def test_pose_estimate_command_reads_references_from_a_lerobot_dataset(tmp_path:
     rot, trans = pose_error(np.array(json.loads(out.read_text())["T_dst_src"]), np.eye(4))
     assert rot < 0.2 and trans < 0.005
     assert main([*argv[:-6], "--episodes", "99", *argv[-4:]]) != 0  # an episode the dataset does not hold
+
+
+def _slid(T_true: np.ndarray, dx: float, dy: float) -> np.ndarray:
+    """``T_true`` with the moved camera slid by (dx, dy) metres along the table (world x, y)."""
+    S = np.eye(4)
+    S[:3, 3] = [dx, dy, 0.0]
+    return T_NOM @ S @ np.linalg.inv(T_NOM) @ T_true
+
+
+@pytest.fixture(scope="module")
+def plane_case() -> tuple[PoseEstimator, np.ndarray, np.ndarray, np.ndarray]:
+    ref = render(T_NOM, [], wall=False)
+    est = PoseEstimator([ref[0], ref[0]], K, reference_depths=[ref[1], ref[1]])
+    T_mov = look_at([0.8, 0.35, 0.85])
+    rgb, depth = render(T_mov, [], wall=False)
+    return est, rgb, depth, T_NOM @ np.linalg.inv(T_mov)
+
+
+@pytest.mark.parametrize("slide", [(0.03, 0.0), (0.0, -0.03), (0.02, 0.02)])
+def test_texture_pins_what_a_plane_leaves_free(plane_case, slide: tuple[float, float]) -> None:
+    """A table alone: the depth fits a pose slid along it as well as the right one; the photometric alignment
+    of the planar rescue brings the slid pose back and accepts it."""
+    est, rgb, depth, T_true = plane_case
+    start = _slid(T_true, *slide)
+    assert pose_error(start, T_true)[1] > 0.025
+    got = est.planar(rgb, depth, K, [start])
+    assert got is not None and got.ok, None if got is None else got.reason
+    rot, trans = pose_error(got.T_dst_src, T_true)
+    assert rot < 0.2 and trans < 0.002, (rot, trans)
+    assert got.details["origin"] == "planar" and got.reason.startswith("accepted (plane + texture)")
+
+
+def test_planar_rescue_refuses_a_flipped_table(plane_case) -> None:
+    """Turned 180 degrees the table's depth agrees but its texture does not: nothing is accepted."""
+    est, rgb, depth, T_true = plane_case
+    flip = np.eye(4)
+    flip[:3, :3] = cv2.Rodrigues(np.array([0.0, 0.0, np.pi]))[0]
+    assert est.planar(rgb, depth, K, [T_NOM @ flip @ np.linalg.inv(T_NOM) @ T_true]) is None
+
+
+@pytest.mark.parametrize("dx", [0.01, 0.02])
+def test_polish_removes_a_slide_and_keeps_a_right_pose(scene_estimator: PoseEstimator, dx: float) -> None:
+    T_mov = look_at([0.75, 0.45, 0.85])
+    rgb, depth = render(T_mov)
+    T_true = T_NOM @ np.linalg.inv(T_mov)
+    T, record = scene_estimator.polish(rgb, depth, K, _slid(T_true, dx, 0.0))
+    assert record["kept"] and record["score_after"] > record["score_before"]
+    assert pose_error(T, T_true)[1] < 0.001
+    # At the right pose the polish finds nothing better: the pose stays as it was.
+    T_same, record = scene_estimator.polish(rgb, depth, K, T_true)
+    assert not record["kept"] and np.array_equal(T_same, T_true)

@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
-from r2c.runtime.registration import GeometricRegistrar, RegistrationConfig
+from r2c.runtime.registration import GeometricRegistrar, RegistrationConfig, agreement, pose_distance
 from r2c.runtime.reproject import reproject
 
 
@@ -51,6 +51,15 @@ class PoseConfig:
     ``ransac_iterations``, at least ``min_inliers``; up to ``hypotheses`` distinct first poses are refined.
     Refinement: ``align_iterations`` Gauss-Newton steps per pyramid level. Acceptance: ``min_confidence``;
     the photometric agreement counts pixels within ``agree_levels`` 8-bit grey levels.
+
+    With reference depths (the geometric path): ``polish`` aligns the accepted geometric pose photometrically
+    and keeps the result when it stays within ``polish_max_deg`` / ``polish_max_m`` and raises the geometric
+    agreement score by at least the factor ``polish_gain`` without lowering the colour correlation. Where the
+    depth alone leaves directions free (a plane: a floor seen from far round), the best ``planar_candidates``
+    geometric poses are aligned photometrically (the texture pins what the plane leaves free) and the best is
+    accepted with at least ``planar_min_share`` of the training view agreeing in depth and colour and a colour
+    correlation of ``planar_min_correlation`` (stricter than the geometric check's: on a plane, depth agrees
+    almost anywhere).
     """
 
     features: int = 4000
@@ -65,6 +74,17 @@ class PoseConfig:
     align_iterations: int = 10
     occlusion_ratio: float = 1.02
     min_confidence: float = 0.65
+    # Chosen on shifts-dev224: the polish took geometric poses 10-38 mm off (fixtures placed a centimetre
+    # elsewhere at the references' moments) to 2-5 mm on textured floors; on faint table grain it runs off, and
+    # the score test refuses that. On planes, right poses kept share >= 0.40 and correlation >= 0.79, wrong
+    # ones share <= 0.20 and correlation <= 0.77.
+    polish: bool = True
+    polish_max_deg: float = 2.0
+    polish_max_m: float = 0.04
+    polish_gain: float = 1.005
+    planar_candidates: int = 3
+    planar_min_share: float = 0.3
+    planar_min_correlation: float = 0.8
 
 
 @dataclass(frozen=True)
@@ -627,20 +647,97 @@ class PoseEstimator:
         details["ms"] = {**geo.details.get("ms", {}), "appearance": appearance.details.get("ms", {}).get("total", 0.0),
                          "total": (time.perf_counter() - t0) * 1e3}  # fmt: skip
         if geo.degenerate:
-            # The depth leaves directions free (a plane): only appearance can speak, with its own check.
+            # The depth leaves directions free (a plane): the texture may pin them, from the geometric poses.
+            planar = None
+            if not appearance.ok:
+                planar = self.planar(rgb, depth, K_src, [T for T, _ in geo.details.get("refined", [])])
+            if planar is not None:
+                details.update(planar.details, ms={**details["ms"], "total": (time.perf_counter() - t0) * 1e3})
+                return replace(planar, inliers=appearance.inliers, details=details)
+            # Otherwise only appearance can speak, with its own check.
             reason = f"{appearance.reason.rstrip('.')} (appearance only: {geo.reason.removeprefix('refused: ')})"
             return replace(appearance, reason=reason, details=details)
+        T, reason = geo.T_dst_src, geo.reason
         share = float(geo.details.get("share", 0.0))
+        if geo.ok and self.config.polish and geo.details.get("origin") == "geometry":
+            T, polished = self.polish(rgb, depth, K_src, T)
+            details["polished"] = polished
+            if polished["kept"]:
+                share = polished["share"]
+                reason = f"{reason.rstrip('.')}; photometric polish moved it {polished['moved_mm']:.1f} mm."
+        details["ms"]["total"] = (time.perf_counter() - t0) * 1e3
         return PoseEstimate(
-            geo.T_dst_src,
+            T,
             geo.ok,
             geo.confidence,
-            geo.reason,
+            reason,
             inliers=appearance.inliers,
             agreement=share,
             coverage=float(geo.details.get("depth_share", 0.0)),
             details=details,
         )
+
+    def _geometric_agreement(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray):
+        g = self.geometry
+        assert g is not None
+        return agreement(rgb, depth, K_src, T, g.references, g.depths, g.K_dst, g.config)
+
+    def polish(
+        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """A geometric pose ``T`` (4x4) aligned photometrically, kept only when it stays near and agrees better.
+
+        The geometric fit follows what the references' moments placed differently (a fixture a centimetre
+        elsewhere); the static texture (a floor's planks) does not move. Returns the pose to use and a record
+        (``kept``, ``moved_deg``, ``moved_mm``, scores before and after)."""
+        cfg = self.config
+        before = self._geometric_agreement(rgb, depth, K_src, T)
+        Tp, _ = self._align(rgb, depth, K_src, T)
+        rot, trans = pose_distance(Tp, T)
+        after = self._geometric_agreement(rgb, depth, K_src, Tp)
+        kept = bool(
+            rot <= cfg.polish_max_deg
+            and trans <= cfg.polish_max_m
+            and after.score >= before.score * cfg.polish_gain
+            and after.correlation >= before.correlation
+        )
+        record = {"kept": kept, "moved_deg": rot, "moved_mm": trans * 1e3, "score_before": before.score,
+                  "score_after": after.score, "share": after.share if kept else before.share}  # fmt: skip
+        return (Tp if kept else T), record
+
+    def planar(
+        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, candidates: Sequence[np.ndarray]
+    ) -> PoseEstimate | None:
+        """Where the depth is a plane (or too little structure), the geometric ``candidates`` (4x4 each, best
+        first) aligned photometrically; the best by the geometric agreement score, accepted under the planar
+        thresholds of :class:`PoseConfig`; None when none passes."""
+        cfg = self.config
+        distinct: list[np.ndarray] = []
+        for T in candidates:
+            if all(max(pose_distance(T, k)[0] / 1.0, pose_distance(T, k)[1] / 0.01) > 1 for k in distinct):
+                distinct.append(np.asarray(T, np.float64))
+            if len(distinct) >= cfg.planar_candidates:
+                break
+        best: tuple[float, np.ndarray, Any] | None = None
+        for T in distinct:
+            Tp, _ = self._align(rgb, depth, K_src, T)
+            ag = self._geometric_agreement(rgb, depth, K_src, Tp)
+            if best is None or ag.score > best[0]:
+                best = (ag.score, Tp, ag)
+        if best is None:
+            return None
+        _, T, ag = best
+        if ag.share < cfg.planar_min_share or ag.correlation < cfg.planar_min_correlation:
+            return None
+        g = min(ag.share / cfg.planar_min_share - 1.0, 1.0)
+        p = min((ag.correlation - cfg.planar_min_correlation) / max(1e-9, (1 - cfg.planar_min_correlation) / 2), 1.0)
+        conf = float(0.5 + 0.5 * min(g, p))
+        reason = (f"accepted (plane + texture): the depth alone leaves the pose free, the texture pins it: "
+                  f"{ag.share:.0%} of the training view agrees in depth and colour, colour correlation "
+                  f"{ag.correlation:.2f}, confidence {conf:.2f}.")  # fmt: skip
+        details = {"origin": "planar", "share": ag.share, "depth_share": ag.depth_share,
+                   "correlation": ag.correlation, "reference": ag.reference}  # fmt: skip
+        return PoseEstimate(T, True, conf, reason, agreement=ag.share, coverage=ag.depth_share, details=details)
 
     def _appearance(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, t0: float) -> PoseEstimate:
         """The appearance path (SIFT + PnP + direct photometric alignment) on checked inputs."""
