@@ -38,7 +38,7 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
-from r2c.runtime.registration import GeometricRegistrar, RegistrationConfig, agreement, pose_distance
+from r2c.runtime.registration import Agreement, GeometricRegistrar, RegistrationConfig, agreement, pose_distance
 from r2c.runtime.reproject import reproject
 
 
@@ -74,10 +74,10 @@ class PoseConfig:
     align_iterations: int = 10
     occlusion_ratio: float = 1.02
     min_confidence: float = 0.65
-    # Chosen on shifts-dev224: the polish took geometric poses 10-38 mm off (fixtures placed a centimetre
-    # elsewhere at the references' moments) to 2-5 mm on textured floors; on faint table grain it runs off, and
-    # the score test refuses that. On planes, right poses kept share >= 0.40 and correlation >= 0.79, wrong
-    # ones share <= 0.20 and correlation <= 0.77.
+    # Chosen on the ablation's shifts-dev224 (docs/build-pairs.md): the polish took geometric poses 10-38 mm off
+    # (fixtures placed a centimetre elsewhere at the references' moments) to 2-5 mm on textured floors; on faint
+    # table grain it runs off, and the score test refuses that. On planes, right poses kept share >= 0.40 and
+    # correlation >= 0.79, wrong ones share <= 0.20 and correlation <= 0.77.
     polish: bool = True
     polish_max_deg: float = 2.0
     polish_max_m: float = 0.04
@@ -677,7 +677,9 @@ class PoseEstimator:
             details=details,
         )
 
-    def _geometric_agreement(self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray):
+    def _geometric_agreement(
+        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray
+    ) -> Agreement:
         g = self.geometry
         assert g is not None
         return agreement(rgb, depth, K_src, T, g.references, g.depths, g.K_dst, g.config)
