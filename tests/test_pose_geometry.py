@@ -331,8 +331,14 @@ def test_polish_removes_a_slide_and_keeps_a_right_pose(scene_estimator: PoseEsti
     T_mov = look_at([0.75, 0.45, 0.85])
     rgb, depth = render(T_mov)
     T_true = T_NOM @ np.linalg.inv(T_mov)
-    T, record = scene_estimator.polish(rgb, depth, K, _slid(T_true, dx, 0.0))
+    start = _slid(T_true, dx, 0.0)
+    T, record = scene_estimator.polish(rgb, depth, K, start)
     assert record["kept"] and record["score_after"] > record["score_before"]
+    # Handed the start's agreement (as the estimator hands the registrar's), the polish decides the same.
+    g = scene_estimator.geometry
+    known = agreement(rgb, depth, K, start, g.references, g.depths, g.K_dst, g.config)
+    T_known, record_known = scene_estimator.polish(rgb, depth, K, start, before=known)
+    assert record_known == record and np.array_equal(T_known, T)
     assert pose_error(T, T_true)[1] < 0.001
     # At the right pose the polish finds nothing better: the pose stays as it was.
     T_same, record = scene_estimator.polish(rgb, depth, K, T_true)

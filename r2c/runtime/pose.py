@@ -38,7 +38,15 @@ import cv2
 import numpy as np
 
 from r2c.errors import R2CError
-from r2c.runtime.registration import Agreement, GeometricRegistrar, RegistrationConfig, agreement, pose_distance
+from r2c.runtime.registration import (
+    Agreement,
+    GeometricRegistrar,
+    RegistrationConfig,
+    agreement,
+    agreement_confidence,
+    pose_distance,
+    poses_apart,
+)
 from r2c.runtime.reproject import reproject
 
 
@@ -660,7 +668,10 @@ class PoseEstimator:
         T, reason = geo.T_dst_src, geo.reason
         share = float(geo.details.get("share", 0.0))
         if geo.ok and self.config.polish and geo.details.get("origin") == "geometry":
-            T, polished = self.polish(rgb, depth, K_src, T)
+            # The registrar scored its pick already: the polish starts from that agreement.
+            scored = Agreement(*(float(geo.details[k]) for k in ("share", "depth_share", "correlation")),
+                               int(geo.details["reference"]))  # fmt: skip
+            T, polished = self.polish(rgb, depth, K_src, T, before=scored)
             details["polished"] = polished
             if polished["kept"]:
                 share = polished["share"]
@@ -685,15 +696,17 @@ class PoseEstimator:
         return agreement(rgb, depth, K_src, T, g.references, g.depths, g.K_dst, g.config)
 
     def polish(
-        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray
+        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, T: np.ndarray, before: Agreement | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """A geometric pose ``T`` (4x4) aligned photometrically, kept only when it stays near and agrees better.
 
         The geometric fit follows what the references' moments placed differently (a fixture a centimetre
         elsewhere); the static texture (a floor's planks) does not move. Returns the pose to use and a record
-        (``kept``, ``moved_deg``, ``moved_mm``, scores before and after)."""
+        (``kept``, ``moved_deg``, ``moved_mm``, scores before and after). ``before``: ``T``'s agreement when
+        already known (computed here otherwise)."""
         cfg = self.config
-        before = self._geometric_agreement(rgb, depth, K_src, T)
+        if before is None:
+            before = self._geometric_agreement(rgb, depth, K_src, T)
         Tp, _ = self._align(rgb, depth, K_src, T)
         rot, trans = pose_distance(Tp, T)
         after = self._geometric_agreement(rgb, depth, K_src, Tp)
@@ -716,7 +729,7 @@ class PoseEstimator:
         cfg = self.config
         distinct: list[np.ndarray] = []
         for T in candidates:
-            if all(max(pose_distance(T, k)[0] / 1.0, pose_distance(T, k)[1] / 0.01) > 1 for k in distinct):
+            if all(poses_apart(T, k, 1.0, 0.01) for k in distinct):
                 distinct.append(np.asarray(T, np.float64))
             if len(distinct) >= cfg.planar_candidates:
                 break
@@ -731,9 +744,10 @@ class PoseEstimator:
         _, T, ag = best
         if ag.share < cfg.planar_min_share or ag.correlation < cfg.planar_min_correlation:
             return None
-        g = min(ag.share / cfg.planar_min_share - 1.0, 1.0)
-        p = min((ag.correlation - cfg.planar_min_correlation) / max(1e-9, (1 - cfg.planar_min_correlation) / 2), 1.0)
-        conf = float(0.5 + 0.5 * min(g, p))
+        assert self.geometry is not None
+        planar_check = replace(self.geometry.config, min_share=cfg.planar_min_share,
+                               min_correlation=cfg.planar_min_correlation)  # fmt: skip
+        conf = agreement_confidence(ag, True, planar_check)
         reason = (f"accepted (plane + texture): the depth alone leaves the pose free, the texture pins it: "
                   f"{ag.share:.0%} of the training view agrees in depth and colour, colour correlation "
                   f"{ag.correlation:.2f}, confidence {conf:.2f}.")  # fmt: skip

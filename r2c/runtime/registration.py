@@ -265,6 +265,12 @@ def pose_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.degrees(np.arccos(cos))), float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
 
+def poses_apart(a: np.ndarray, b: np.ndarray, deg: float, m: float) -> bool:
+    """Whether two 4x4 rigid transforms differ by more than ``deg`` degrees or ``m`` metres."""
+    rot, trans = pose_distance(a, b)
+    return rot > deg or trans > m
+
+
 def match_features(src: Cloud, dst: Cloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Feature correspondences: (source index int (C,), target index int (C,), mutual bool (C,)); every source
     point's nearest target feature, marked mutual when that target's nearest source feature is the same point."""
@@ -315,7 +321,7 @@ def ransac(
             Ti = _kabsch(src[inl][None], dst[inl][None])[0]
         moved = src @ Ti[:3, :3].T + Ti[:3, 3]
         count = int((np.einsum("ci,ci->c", moved - dst, moved - dst) < tau2).sum())
-        if any(max(pose_distance(Ti, To)[0] / 5.0, pose_distance(Ti, To)[1] / 0.05) < 1 for To, _ in out):
+        if any(not poses_apart(Ti, To, 5.0, 0.05) for To, _ in out):
             continue
         out.append((Ti, count))
         if len(out) >= cfg.hypotheses:
@@ -591,7 +597,7 @@ class GeometricResult:
     details: dict[str, Any]
 
 
-def _confidence(a: Agreement, consistent: bool, config: RegistrationConfig) -> float:
+def agreement_confidence(a: Agreement, consistent: bool, config: RegistrationConfig) -> float:
     """0.5 or more exactly when the agreement passes both thresholds and the check is consistent; rising to 1
     with twice the agreeing area and a correlation halfway from the threshold to 1."""
     g = a.share / config.min_share
@@ -668,7 +674,7 @@ class GeometricRegistrar:
         found: list[tuple[np.ndarray, int]] = []
         for seed in cfg.seeds:  # several independent draws: a wrong minimum rarely wins all of them
             for T, count in ransac(sp, dp, pool, cfg, seed):
-                if not any(max(pose_distance(T, h)[0] / 2.0, pose_distance(T, h)[1] / 0.02) < 1 for h, _ in found):
+                if all(poses_apart(T, h, 2.0, 0.02) for h, _ in found):
                     found.append((T, count))
         found.sort(key=lambda h: -h[1])
         hyps = [(T, "geometry") for T, _ in found[: cfg.hypotheses]]
@@ -709,7 +715,7 @@ class GeometricRegistrar:
         T, best_score, ag, H, origin = max(refined, key=lambda r: r[1])
         # The best other pose (more than 2 deg or 2 cm away) and its score: two far-apart poses explaining the
         # view about equally well (a symmetric workspace) is an ambiguity no threshold on the best resolves.
-        rivals = [r[1] for r in refined if max(pose_distance(r[0], T)[0] / 2.0, pose_distance(r[0], T)[1] / 0.02) > 1]
+        rivals = [r[1] for r in refined if poses_apart(r[0], T, 2.0, 0.02)]
         rival = max(rivals) / best_score if rivals and best_score > 0 else 0.0
         spread = 0.0
         for target in self.targets:  # each reference alone must agree: a wrong minimum rarely fits both
@@ -726,7 +732,7 @@ class GeometricRegistrar:
                        ms={"features": (t1 - t0) * 1e3, "global": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3,
                            "check": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3})  # fmt: skip
         degenerate = pinned < cfg.min_constraint
-        conf = _confidence(ag, consistent, cfg) if not degenerate else 0.0
+        conf = agreement_confidence(ag, consistent, cfg) if not degenerate else 0.0
         ok = conf >= 0.5
         text = summary(details)
         if degenerate:
