@@ -17,6 +17,7 @@ from r2c.runtime import PoseEstimator, estimate_pose, pose_error
 from r2c.runtime.registration import (
     RegistrationConfig,
     _kabsch,
+    _Tree,
     agreement,
     backproject,
     make_cloud,
@@ -135,6 +136,27 @@ def test_flipped_pose_fails_the_colour_check() -> None:
     assert right.correlation > 0.9 and right.share > cfg.min_share
     assert wrong.depth_share > 0.3  # the plane itself fits ...
     assert wrong.correlation < cfg.min_correlation  # ... its texture does not
+
+
+def test_neighbours_do_not_depend_on_trees_built_before() -> None:
+    # FLANN's randomised trees draw from OpenCV's global RNG: an unseeded index (approximate search) gave other
+    # neighbours after other indices had been built, so a pose estimate depended on what ran before it.
+    rng = np.random.default_rng(3)
+    data, query = rng.random((3000, 33)), rng.random((800, 33))
+    first = _Tree(data, trees=4).knn(query, 1, checks=64)[0]
+    for _ in range(3):
+        _Tree(rng.random((500, 33)), trees=4)
+    cv2.randu(np.zeros((8, 8), np.float32), 0, 1)  # other users of the global RNG
+    assert np.array_equal(_Tree(data, trees=4).knn(query, 1, checks=64)[0], first)
+
+
+def test_estimate_repeats_whatever_ran_before(scene_estimator: PoseEstimator) -> None:
+    rgb, depth = render(look_at([0.6, -0.55, 0.9]))
+    first = scene_estimator.estimate(rgb, depth, K)
+    scene_estimator.estimate(*render(look_at([0.75, 0.45, 0.85])), K)  # another view in between
+    again = scene_estimator.estimate(rgb, depth, K)
+    assert first.ok == again.ok and first.reason == again.reason
+    assert np.array_equal(first.T_dst_src, again.T_dst_src)
 
 
 def test_ransac_recovers_a_rigid_motion_among_outliers() -> None:

@@ -82,7 +82,7 @@ class PoseConfig:
     align_iterations: int = 10
     occlusion_ratio: float = 1.02
     min_confidence: float = 0.65
-    # Chosen on the ablation's shifts-dev224 (docs/build-pairs.md): the polish took geometric poses 10-38 mm off
+    # Chosen on the ablation's shifts-dev224-og (docs/build-pairs.md): the polish took geometric poses 10-38 mm off
     # (fixtures placed a centimetre elsewhere at the references' moments) to 2-5 mm on textured floors; on faint
     # table grain it runs off, and the score test refuses that. On planes, right poses kept share >= 0.40 and
     # correlation >= 0.79, wrong ones share <= 0.20 and correlation <= 0.77.

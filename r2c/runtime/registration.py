@@ -107,11 +107,19 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return out / counts[:, None]
 
 
+TREE_SEED = 0  # seed of the kd-trees' random splits (see _Tree)
+
+
 class _Tree:
     """Nearest neighbours of 3D (or feature) points through OpenCV's FLANN kd-tree (float32 inside)."""
 
     def __init__(self, points: np.ndarray, trees: int = 1) -> None:
         self.data = np.ascontiguousarray(points, np.float32)
+        # The randomised kd-trees draw their splits from OpenCV's global RNG, and the search is approximate
+        # (``checks``): unseeded, an estimate depended on how many trees were built before it in the process.
+        # Seeding here makes every index, and so every pose estimate, a function of its inputs alone (at the
+        # cost of resetting the calling thread's cv2 RNG).
+        cv2.setRNGSeed(TREE_SEED)
         self.index = cv2.flann_Index(self.data, {"algorithm": 1, "trees": trees})
 
     def knn(self, query: np.ndarray, k: int, checks: int = 32) -> tuple[np.ndarray, np.ndarray]:
