@@ -37,6 +37,8 @@ def test_presets_declare_their_inputs() -> None:
     assert PRESETS["r2c-fast"].inputs == ("image",)
     assert PRESETS["r2c-fast-mask"].inputs == ("image", "valid")
     assert PRESETS["r2c-fast-ref"].inputs == ("image", "valid", "reference")
+    assert PRESETS["r2c-fast4-ref"].inputs == ("image", "valid", "reference")
+    assert PRESETS["r2c-fast4-ref"].pixel_unshuffle == 4
     with pytest.raises(R2CError, match="inputs must be one of"):
         NAFNetConfig(inputs=("image", "reference"))  # a reference fills the holes the mask marks: needs the mask
 

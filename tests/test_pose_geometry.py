@@ -21,6 +21,7 @@ from r2c.runtime.registration import (
     agreement,
     backproject,
     make_cloud,
+    nearest_features,
     ransac,
     voxel_downsample,
 )
@@ -138,16 +139,25 @@ def test_flipped_pose_fails_the_colour_check() -> None:
     assert wrong.correlation < cfg.min_correlation  # ... its texture does not
 
 
-def test_neighbours_do_not_depend_on_trees_built_before() -> None:
-    # FLANN's randomised trees draw from OpenCV's global RNG: an unseeded index (approximate search) gave other
-    # neighbours after other indices had been built, so a pose estimate depended on what ran before it.
+def test_neighbours_do_not_depend_on_what_ran_before() -> None:
+    # FLANN's randomised trees searched approximately and drew from OpenCV's global RNG: the 3D neighbourhoods were
+    # not the nearest points, and a pose estimate depended on what had run before it in the process.
     rng = np.random.default_rng(3)
-    data, query = rng.random((3000, 33)), rng.random((800, 33))
-    first = _Tree(data, trees=4).knn(query, 1, checks=64)[0]
-    for _ in range(3):
-        _Tree(rng.random((500, 33)), trees=4)
-    cv2.randu(np.zeros((8, 8), np.float32), 0, 1)  # other users of the global RNG
-    assert np.array_equal(_Tree(data, trees=4).knn(query, 1, checks=64)[0], first)
+    pts = rng.random((1500, 3))
+    d = ((pts[:, None] - pts[None]) ** 2).sum(-1)
+    idx, sqd = _Tree(pts).knn(pts, 24)
+    assert np.allclose(sqd, np.sort(d, axis=1)[:, :24], atol=1e-6)  # exact
+    centres = rng.random((40, 33))  # FPFH-like: clustered histograms
+    feats_a = centres[rng.integers(0, 40, 900)] + 0.02 * rng.random((900, 33))
+    feats_b = centres[rng.integers(0, 40, 700)] + 0.02 * rng.random((700, 33))
+    first = nearest_features(feats_a, feats_b)
+    cv2.randu(np.zeros((8, 8), np.float32), 0, 1)  # other users of OpenCV's global RNG in between
+    _Tree(rng.random((500, 3)))
+    assert np.array_equal(_Tree(pts).knn(pts, 24)[0], idx)
+    assert np.array_equal(nearest_features(feats_a, feats_b), first)
+    fd = ((feats_a[:, None] - feats_b[None]) ** 2).sum(-1)
+    found = fd[np.arange(len(feats_a)), first]
+    assert np.mean(found <= fd.min(axis=1) + 1e-9) >= 0.9
 
 
 def test_estimate_repeats_whatever_ran_before(scene_estimator: PoseEstimator) -> None:

@@ -173,6 +173,9 @@ INPUT_SETS: tuple[tuple[str, ...], ...] = (("image",), ("image", "valid"), ("ima
 # - r2c-fast-mask / r2c-fast-ref (and -l): the same networks taking the re-render's valid mask (image-only R2C
 #   that knows where the holes are, filled in-graph by push-pull) and a reference frame of the training camera
 #   (reference-guided R2C). Only ``intro`` widens: r2c-fast-ref has 0.45 M parameters.
+# - r2c-fast4-ref: reference-guided R2C on 4x4 pixel-unshuffled input at width 24 (r2c-fast's blocks, 1.0 M): the
+#   levels at a quarter of the input resolution, 0.63x r2c-fast-ref's ONNX Runtime time at 224x224 (11.8 against
+#   18.7 ms on one thread of the 2-core CPU), for the 15 ms pipeline target.
 PRESETS: dict[str, NAFNetConfig] = {
     "sidd-w32": NAFNetConfig(32, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
     "sidd-w64": NAFNetConfig(64, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
@@ -189,6 +192,9 @@ PRESETS: dict[str, NAFNetConfig] = {
     ),
     "r2c-fast-l-ref": NAFNetConfig(
         16, (1, 1, 2, 2), 2, (1, 1, 1, 1), pixel_unshuffle=2, inputs=("image", "valid", "reference")
+    ),
+    "r2c-fast4-ref": NAFNetConfig(
+        24, (1, 1, 2), 2, (1, 1, 1), pixel_unshuffle=4, inputs=("image", "valid", "reference")
     ),
 }
 DEFAULT_PRESET = "r2c-lite"

@@ -1,5 +1,6 @@
 """Geometric registration of the moved camera's depth against the training camera's reference depths
-(numpy + OpenCV only: OpenCV's FLANN for nearest neighbours, vectorised numpy for the rest).
+(numpy + OpenCV only: OpenCV's FLANN kd-tree and brute-force matcher for nearest neighbours, vectorised numpy for
+the rest).
 
     moved depth  ──back-project, 2 cm voxels, normals, FPFH──┐
     references' depths ──the same, pooled (one target)───────┴─ feature matches (nearest + mutual)
@@ -107,26 +108,38 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return out / counts[:, None]
 
 
-TREE_SEED = 0  # seed of the kd-trees' random splits (see _Tree)
-
-
 class _Tree:
-    """Nearest neighbours of 3D (or feature) points through OpenCV's FLANN kd-tree (float32 inside)."""
+    """Exact nearest neighbours of 3D points through OpenCV's FLANN single kd-tree (float32 inside).
 
-    def __init__(self, points: np.ndarray, trees: int = 1) -> None:
+    FLANN's randomised kd-trees (``algorithm`` 1) search approximately within a budget of ``checks`` and draw their
+    splits from OpenCV's global RNG: the neighbourhoods behind normals and FPFH were then not the nearest points
+    (none of the 48-neighbour lists of a test cloud came out exact), and an estimate depended on how many trees had
+    been built before it in the process. The single tree is exact, deterministic and faster in three dimensions.
+    """
+
+    def __init__(self, points: np.ndarray) -> None:
         self.data = np.ascontiguousarray(points, np.float32)
-        # The randomised kd-trees draw their splits from OpenCV's global RNG, and the search is approximate
-        # (``checks``): unseeded, an estimate depended on how many trees were built before it in the process.
-        # Seeding here makes every index, and so every pose estimate, a function of its inputs alone (at the
-        # cost of resetting the calling thread's cv2 RNG).
-        cv2.setRNGSeed(TREE_SEED)
-        self.index = cv2.flann_Index(self.data, {"algorithm": 1, "trees": trees})
+        self.index = cv2.flann_Index(self.data, {"algorithm": 4, "leaf_max_size": 10})
 
-    def knn(self, query: np.ndarray, k: int, checks: int = 32) -> tuple[np.ndarray, np.ndarray]:
+    def knn(self, query: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         """(indices int (N, k), squared distances float (N, k)) of the ``k`` nearest points to ``query``."""
         k = min(k, len(self.data))
-        idx, sqd = self.index.knnSearch(np.ascontiguousarray(query, np.float32), k, params={"checks": checks})
+        idx, sqd = self.index.knnSearch(np.ascontiguousarray(query, np.float32), k, params={})
         return idx.reshape(len(query), k).astype(np.int64), sqd.reshape(len(query), k).astype(np.float64)
+
+
+FEATURE_TREE_SEED = 0  # OpenCV RNG seed of the feature kd-trees' random splits (see nearest_features)
+
+
+def nearest_features(query: np.ndarray, data: np.ndarray) -> np.ndarray:
+    """Index int (N,) of a nearest row of ``data`` (M, F) to every row of ``query`` (N, F) (L2): FLANN's four
+    randomised kd-trees, 64 checks, at the nearest distance for ~98 % of FPFH queries (many FPFH rows tie) and 3x
+    faster than the exact brute-force matcher. The trees' splits are drawn from OpenCV's global RNG, which is
+    seeded here so that the answer depends on the inputs alone (it resets the calling thread's cv2 RNG)."""
+    cv2.setRNGSeed(FEATURE_TREE_SEED)
+    index = cv2.flann_Index(np.ascontiguousarray(data, np.float32), {"algorithm": 1, "trees": 4})
+    idx, _ = index.knnSearch(np.ascontiguousarray(query, np.float32), 1, params={"checks": 64})
+    return idx.reshape(len(query)).astype(np.int64)
 
 
 class _VoxelHash:
@@ -282,9 +295,8 @@ def poses_apart(a: np.ndarray, b: np.ndarray, deg: float, m: float) -> bool:
 def match_features(src: Cloud, dst: Cloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Feature correspondences: (source index int (C,), target index int (C,), mutual bool (C,)); every source
     point's nearest target feature, marked mutual when that target's nearest source feature is the same point."""
-    tree = _Tree(dst.features, trees=4)
-    ab = tree.knn(src.features, 1, checks=64)[0][:, 0]
-    ba = _Tree(src.features, trees=4).knn(dst.features, 1, checks=64)[0][:, 0]
+    ab = nearest_features(src.features, dst.features)
+    ba = nearest_features(dst.features, src.features)
     a = np.arange(len(src.points))
     return a, ab, ba[ab] == a
 
