@@ -80,6 +80,10 @@ def test_moved_camera_views_share_the_episode_and_keep_the_wrist_camera() -> Non
                           "T": env.T_dst_src.copy(), "moved": info["camera_moved_m"], "state": info["init_state"]}
             obs, _, _, _, info = env.step(np.zeros(7, dtype=np.float32))
             assert obs["pixels"]["image"].shape == (64, 64, 3) and obs["pixels"]["image"].dtype == np.uint8
+            if view == "rerender":  # the episode log says which pose the view used (the true one: no error)
+                outcome = env.outcome()
+                assert outcome is not None and outcome["pose_ok"] and outcome["pose_frame"] == 0
+                assert outcome["rotation_error_deg"] is None and outcome["translation_error_m"] is None
         finally:
             env.close()
     assert seen["nominal"]["moved"] == 0.0

@@ -54,6 +54,9 @@ DEFAULT_MODELS = {"r2c": "export/r2c-fast-mask-libero.onnx", "r2c-ref": "export/
 # Initial states whose nominal frames serve as references when no reference frames are given: the top end of
 # LIBERO's 50, which an evaluation of fewer than 45 episodes per task never starts from.
 REFERENCE_STATES = (49, 48, 47, 46, 45)
+# What an episode's log line says of the pose the view used: whether one was accepted, at which frame, and how far
+# it lay from the simulator's (with an estimated pose; None with the true one).
+EPISODE_POSE_KEYS = ("pose_ok", "pose_frame", "rotation_error_deg", "translation_error_m")
 
 
 def resolve_model(path: str | None, view: str) -> Path:
@@ -421,7 +424,7 @@ class ShiftedLiberoEnv(LiberoEnv):
         return {"task_id": self.task_id, "init_state": self._state_id, "shift": self.shift,
                 "camera_family": self.camera_family, "view": self.view,
                 "pose": self.pose, "camera_moved_m": round(self.camera_moved_m, 4), **self._tracker.summary(),
-                **{k: v for k, v in self.view_report().items() if k in ("pose_ok", "pose_frame")}}  # fmt: skip
+                **{k: v for k, v in self.view_report().items() if k in EPISODE_POSE_KEYS}}  # fmt: skip
 
     def _log_outcome(self) -> None:
         record = self.outcome()
