@@ -1,6 +1,5 @@
 """Geometric registration of the moved camera's depth against the training camera's reference depths
-(numpy + OpenCV only: OpenCV's FLANN kd-tree and brute-force matcher for nearest neighbours, vectorised numpy for
-the rest).
+(numpy + OpenCV only: OpenCV's FLANN kd-trees for nearest neighbours, vectorised numpy for the rest).
 
     moved depth  ──back-project, 2 cm voxels, normals, FPFH──┐
     references' depths ──the same, pooled (one target)───────┴─ feature matches (nearest + mutual)
@@ -113,8 +112,8 @@ class _Tree:
 
     FLANN's randomised kd-trees (``algorithm`` 1) search approximately within a budget of ``checks`` and draw their
     splits from OpenCV's global RNG: the neighbourhoods behind normals and FPFH were then not the nearest points
-    (none of the 48-neighbour lists of a test cloud came out exact), and an estimate depended on how many trees had
-    been built before it in the process. The single tree is exact, deterministic and faster in three dimensions.
+    (none of the 48-neighbour lists of a 6600-point LIBERO cloud came out exact), and an estimate depended on how
+    many trees had been built before it in the process. The single tree is exact, deterministic and faster in 3D.
     """
 
     def __init__(self, points: np.ndarray) -> None:
@@ -133,7 +132,7 @@ FEATURE_TREE_SEED = 0  # OpenCV RNG seed of the feature kd-trees' random splits 
 
 def nearest_features(query: np.ndarray, data: np.ndarray) -> np.ndarray:
     """Index int (N,) of a nearest row of ``data`` (M, F) to every row of ``query`` (N, F) (L2): FLANN's four
-    randomised kd-trees, 64 checks, at the nearest distance for ~98 % of FPFH queries (many FPFH rows tie) and 3x
+    randomised kd-trees, 64 checks, at the nearest distance for ~98 % of FPFH queries (many FPFH rows tie) and 2.7x
     faster than the exact brute-force matcher. The trees' splits are drawn from OpenCV's global RNG, which is
     seeded here so that the answer depends on the inputs alone (it resets the calling thread's cv2 RNG)."""
     cv2.setRNGSeed(FEATURE_TREE_SEED)
