@@ -195,7 +195,7 @@ def test_features_follow_the_surface_not_the_frame() -> None:
     assert a is not None and b is not None
     # voxels fall differently once moved: compare each point's feature with its moved twin's nearest voxel
     moved = a.points @ R.T + (0.2, 0.0, 0.5)
-    idx = b.tree.knn(moved, 1)[0][:, 0]
+    idx = _Tree(b.points).knn(moved, 1)[0][:, 0]
     near = np.linalg.norm(b.points[idx] - moved, axis=1) < 0.005
     diff = np.abs(a.features[near] - b.features[idx[near]]).sum(axis=1) / 300.0
     assert near.sum() > 100 and np.median(diff) < 0.25

@@ -669,9 +669,7 @@ class PoseEstimator:
         share = float(geo.details.get("share", 0.0))
         if geo.ok and self.config.polish and geo.details.get("origin") == "geometry":
             # The registrar scored its pick already: the polish starts from that agreement.
-            scored = Agreement(*(float(geo.details[k]) for k in ("share", "depth_share", "correlation")),
-                               int(geo.details["reference"]))  # fmt: skip
-            T, polished = self.polish(rgb, depth, K_src, T, before=scored)
+            T, polished = self.polish(rgb, depth, K_src, T, before=geo.agreement)
             details["polished"] = polished
             if polished["kept"]:
                 share = polished["share"]

@@ -127,18 +127,28 @@ class _Tree:
         return idx.reshape(len(query), k).astype(np.int64), sqd.reshape(len(query), k).astype(np.float64)
 
 
-FEATURE_TREE_SEED = 0  # OpenCV RNG seed of the feature kd-trees' random splits (see nearest_features)
+FEATURE_TREE_SEED = 0  # OpenCV RNG seed of the feature kd-trees' random splits (see _FeatureIndex)
+
+
+class _FeatureIndex:
+    """Nearest rows of a feature table float (M, F) (L2): FLANN's four randomised kd-trees, 64 checks, at the nearest
+    distance for ~98 % of FPFH queries (many FPFH rows tie) and 2.7x faster than the exact brute-force matcher. The
+    trees' splits are drawn from OpenCV's global RNG, which is seeded here so that the index, and every answer,
+    depends on the features alone (it resets the calling thread's cv2 RNG)."""
+
+    def __init__(self, features: np.ndarray) -> None:
+        cv2.setRNGSeed(FEATURE_TREE_SEED)
+        self.index = cv2.flann_Index(np.ascontiguousarray(features, np.float32), {"algorithm": 1, "trees": 4})
+
+    def nearest(self, query: np.ndarray) -> np.ndarray:
+        """Index int (N,) of a nearest row to every row of ``query`` (N, F)."""
+        idx, _ = self.index.knnSearch(np.ascontiguousarray(query, np.float32), 1, params={"checks": 64})
+        return idx.reshape(len(query)).astype(np.int64)
 
 
 def nearest_features(query: np.ndarray, data: np.ndarray) -> np.ndarray:
-    """Index int (N,) of a nearest row of ``data`` (M, F) to every row of ``query`` (N, F) (L2): FLANN's four
-    randomised kd-trees, 64 checks, at the nearest distance for ~98 % of FPFH queries (many FPFH rows tie) and 2.7x
-    faster than the exact brute-force matcher. The trees' splits are drawn from OpenCV's global RNG, which is
-    seeded here so that the answer depends on the inputs alone (it resets the calling thread's cv2 RNG)."""
-    cv2.setRNGSeed(FEATURE_TREE_SEED)
-    index = cv2.flann_Index(np.ascontiguousarray(data, np.float32), {"algorithm": 1, "trees": 4})
-    idx, _ = index.knnSearch(np.ascontiguousarray(query, np.float32), 1, params={"checks": 64})
-    return idx.reshape(len(query)).astype(np.int64)
+    """Index int (N,) of a nearest row of ``data`` (M, F) to every row of ``query`` (N, F) (see _FeatureIndex)."""
+    return _FeatureIndex(data).nearest(query)
 
 
 class _VoxelHash:
@@ -238,12 +248,13 @@ def fpfh(points: np.ndarray, normals: np.ndarray, idx: np.ndarray, sqd: np.ndarr
 @dataclass
 class Cloud:
     """A voxel-downsampled cloud with what registration needs: ``points`` and ``normals`` float64 (N, 3),
-    ``features`` float32 (N, 33) (FPFH) and a kd-tree over the points."""
+    ``features`` float32 (N, 33) (FPFH), an index over the features (the references' cloud is built once, so its
+    index is too) and a voxel grid over the points."""
 
     points: np.ndarray
     normals: np.ndarray
     features: np.ndarray
-    tree: _Tree
+    feature_index: _FeatureIndex
     grid: _VoxelHash
 
 
@@ -252,11 +263,10 @@ def make_cloud(points: np.ndarray, config: RegistrationConfig) -> Cloud | None:
     pts = voxel_downsample(points, config.feature_voxel)
     if len(pts) < max(30, config.normal_k + 1):
         return None
-    tree = _Tree(pts)
-    idx, sqd = tree.knn(pts, max(config.feature_k, config.normal_k))
+    idx, sqd = _Tree(pts).knn(pts, max(config.feature_k, config.normal_k))
     normals = estimate_normals(pts, idx[:, : config.normal_k])
-    grid = _VoxelHash(pts, config.feature_voxel)
-    return Cloud(pts, normals, fpfh(pts, normals, idx, sqd, config.feature_radius), tree, grid)
+    features = fpfh(pts, normals, idx, sqd, config.feature_radius)
+    return Cloud(pts, normals, features, _FeatureIndex(features), _VoxelHash(pts, config.feature_voxel))
 
 
 def _kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -294,8 +304,8 @@ def poses_apart(a: np.ndarray, b: np.ndarray, deg: float, m: float) -> bool:
 def match_features(src: Cloud, dst: Cloud) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Feature correspondences: (source index int (C,), target index int (C,), mutual bool (C,)); every source
     point's nearest target feature, marked mutual when that target's nearest source feature is the same point."""
-    ab = nearest_features(src.features, dst.features)
-    ba = nearest_features(dst.features, src.features)
+    ab = dst.feature_index.nearest(src.features)
+    ba = src.feature_index.nearest(dst.features)
     a = np.arange(len(src.points))
     return a, ab, ba[ab] == a
 
@@ -606,7 +616,8 @@ def summary(details: dict[str, Any]) -> str:
 class GeometricResult:
     """What the geometric path found: ``T_dst_src`` (4, 4), ``ok``, ``confidence`` in [0, 1], ``reason`` (one
     sentence), ``degenerate`` (the geometry alone cannot pin the pose: a plane, too few points) and ``details``
-    (figures and timings; ``refined`` lists every refined candidate as (T, score))."""
+    (figures and timings; ``refined`` lists every refined candidate as (T, score)) and ``agreement``, the picked
+    pose's (None when nothing was refined)."""
 
     T_dst_src: np.ndarray
     ok: bool
@@ -614,6 +625,7 @@ class GeometricResult:
     reason: str
     degenerate: bool
     details: dict[str, Any]
+    agreement: Agreement | None = None
 
 
 def agreement_confidence(a: Agreement, consistent: bool, config: RegistrationConfig) -> float:
@@ -765,4 +777,4 @@ class GeometricRegistrar:
             reason = f"accepted ({origin}): {text}, confidence {conf:.2f}."
         else:
             reason = f"refused: {text} (needs {cfg.min_share:.0%} and {cfg.min_correlation:.2f})."
-        return GeometricResult(T, ok, conf, reason, degenerate, details)
+        return GeometricResult(T, ok, conf, reason, degenerate, details, ag)
