@@ -358,6 +358,19 @@ def test_planar_rescue_refuses_a_flipped_table(plane_case) -> None:
     assert est.planar(rgb, depth, K, [T_NOM @ flip @ np.linalg.inv(T_NOM) @ T_true]) is None
 
 
+def test_planar_rescue_undoes_a_runaway_alignment_of_an_anchored_pose(plane_case, monkeypatch) -> None:
+    """On faint grain the photometric alignment can run off even from the right pose. A pose of the global
+    match (anchored) is then kept as registered and accepted; an unanchored one gets only the alignment's result."""
+    est, rgb, depth, T_true = plane_case
+    monkeypatch.setattr(est, "_align", lambda rgb, depth, K_src, T: (_slid(T, 0.05, -0.04), {}))
+    got = est.planar(rgb, depth, K, [T_true], [True])
+    assert got is not None and got.ok, None if got is None else got.reason
+    rot, trans = pose_error(got.T_dst_src, T_true)
+    assert rot < 1e-6 and trans < 1e-6
+    plain = est.planar(rgb, depth, K, [T_true])
+    assert plain is None or pose_error(plain.T_dst_src, T_true)[1] > 0.04
+
+
 @pytest.mark.parametrize("dx", [0.01, 0.02])
 def test_polish_removes_a_slide_and_keeps_a_right_pose(scene_estimator: PoseEstimator, dx: float) -> None:
     T_mov = look_at([0.75, 0.45, 0.85])

@@ -658,7 +658,9 @@ class PoseEstimator:
             # The depth leaves directions free (a plane): the texture may pin them, from the geometric poses.
             planar = None
             if not appearance.ok:
-                planar = self.planar(rgb, depth, K_src, [T for T, _ in geo.details.get("refined", [])])
+                refined = geo.details.get("refined", [])
+                origins = geo.details.get("refined_origins", [])
+                planar = self.planar(rgb, depth, K_src, [T for T, _ in refined], [o == "geometry" for o in origins])
             if planar is not None:
                 details.update(planar.details, ms={**details["ms"], "total": (time.perf_counter() - t0) * 1e3})
                 return replace(planar, inliers=appearance.inliers, details=details)
@@ -719,22 +721,38 @@ class PoseEstimator:
         return (Tp if kept else T), record
 
     def planar(
-        self, rgb: np.ndarray, depth: np.ndarray, K_src: np.ndarray, candidates: Sequence[np.ndarray]
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        K_src: np.ndarray,
+        candidates: Sequence[np.ndarray],
+        anchored: Sequence[bool] = (),
     ) -> PoseEstimate | None:
         """Where the depth is a plane (or too little structure), the geometric ``candidates`` (4x4 each, best
         first) aligned photometrically; the best by the geometric agreement score, accepted under the planar
-        thresholds of :class:`PoseConfig`; None when none passes."""
+        thresholds of :class:`PoseConfig`; None when none passes.
+
+        ``anchored[i]`` (default False) marks a candidate of the depth features' global match. Such a pose rests
+        on correspondences off the plane too, so where the alignment lowers its agreement (on faint grain it runs
+        off even from the right pose) it is kept as registered. A pose that ICP alone brought onto the plane has
+        no such anchor: on the development views those slid up to 0.67 m along a floor whose texture repeats,
+        agreeing there better than the right pose, and only the alignment's verdict counts for them."""
         cfg = self.config
-        distinct: list[np.ndarray] = []
-        for T in candidates:
-            if all(poses_apart(T, k, 1.0, 0.01) for k in distinct):
-                distinct.append(np.asarray(T, np.float64))
+        flags = (list(anchored) + [False] * len(candidates))[: len(candidates)]
+        distinct: list[tuple[np.ndarray, bool]] = []
+        for T, anchor in zip(candidates, flags, strict=True):
+            if all(poses_apart(T, k, 1.0, 0.01) for k, _ in distinct):
+                distinct.append((np.asarray(T, np.float64), bool(anchor)))
             if len(distinct) >= cfg.planar_candidates:
                 break
         best: tuple[float, np.ndarray, Any] | None = None
-        for T in distinct:
+        for T, anchor in distinct:
             Tp, _ = self._align(rgb, depth, K_src, T)
             ag = self._geometric_agreement(rgb, depth, K_src, Tp)
+            if anchor:
+                ag0 = self._geometric_agreement(rgb, depth, K_src, T)
+                if ag0.score > ag.score:
+                    Tp, ag = T, ag0
             if best is None or ag.score > best[0]:
                 best = (ag.score, Tp, ag)
         if best is None:

@@ -616,8 +616,9 @@ def summary(details: dict[str, Any]) -> str:
 class GeometricResult:
     """What the geometric path found: ``T_dst_src`` (4, 4), ``ok``, ``confidence`` in [0, 1], ``reason`` (one
     sentence), ``degenerate`` (the geometry alone cannot pin the pose: a plane, too few points) and ``details``
-    (figures and timings; ``refined`` lists every refined candidate as (T, score)) and ``agreement``, the picked
-    pose's (None when nothing was refined)."""
+    (figures and timings; ``refined`` lists every refined candidate as (T, score), ``refined_origins`` where
+    each came from: ``"geometry"`` for the global match's, ``"appearance"`` for a given candidate's) and
+    ``agreement``, the picked pose's (None when nothing was refined)."""
 
     T_dst_src: np.ndarray
     ok: bool
@@ -732,6 +733,7 @@ class GeometricRegistrar:
             mutual=int(np.count_nonzero(mutual)),
             hypotheses=len(hyps),
             refined=[(T, s) for T, s, *_ in refined],
+            refined_origins=[o for *_, o in refined],
         )
         if not refined:
             details["ms"] = {"total": (t3 - t0) * 1e3}
