@@ -70,10 +70,12 @@ class RegistrationConfig:
     min_share: float = 0.10
     min_correlation: float = 0.7
     # Each reference alone carries what moved between its moment and the view (objects, the arm, fixtures placed a
-    # centimetre elsewhere), so right poses re-refine up to ~1 deg / 20 mm apart on the development views; wrong
-    # minima (a slid table, a steep view) went 1.2-3 deg / 25-60 mm apart.
-    consistency_deg: float = 1.5
-    consistency_m: float = 0.03
+    # centimetre elsewhere). At 1.5 deg / 30 mm the check refused 9 right poses (within 0.25 deg / 10 mm) of the
+    # 320 development views, at 1.0-1.55x those limits, in scenes with many objects placed anew; the wrong
+    # minima it had been set against are now refused by the degeneracy test first, and no pose of those views
+    # more than 2 deg or 5 cm off passed at 2x. 1.5x of the old limits keeps a margin.
+    consistency_deg: float = 2.25
+    consistency_m: float = 0.045
     min_constraint: float = 1e-4
 
 
