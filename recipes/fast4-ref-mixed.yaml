@@ -4,8 +4,12 @@
 # demo-frame stores) and recipes/fast-ref-mixed.yaml (the posed-view set and store). The run:
 #   r2c train recipes/fast4-ref-mixed.yaml \
 #       --data.root=[datasets/pairs224-a-shade-s0,datasets/pairs224-b-shade-s0]
-# resumed after an interruption with the same command and --ckpt_path=last. Judge it on camera-shift views
-# (r2c eval on the development sets of docs/build-pairs.md), never on the pairs' validation.
+# resumed after an interruption with the same command and --ckpt_path=last. The shipped
+# export/r2c-fast4-ref-libero.onnx is that run's step-24000 export continued for 8000 steps:
+#   r2c train recipes/fast4-ref-mixed.yaml --data.root=[datasets/pairs224-a-shade-s0,datasets/pairs224-b-shade-s0] \
+#       --model.init_weights=STEP24000.onnx --model.lr=5e-4 --trainer.max_steps=8000 --name=fast4-ref-mixed-c
+# Judge it on camera-shift views (r2c eval on the development sets of docs/build-pairs.md), never on the pairs'
+# validation.
 name: fast4-ref-mixed
 log: auto
 seed_everything: 0
