@@ -73,7 +73,8 @@ class RegistrationConfig:
     # centimetre elsewhere). At 1.5 deg / 30 mm the check refused 9 right poses (within 0.25 deg / 10 mm) of the
     # 320 development views, at 1.0-1.55x those limits, in scenes with many objects placed anew; the wrong
     # minima it had been set against are now refused by the degeneracy test first, and no pose of those views
-    # more than 2 deg or 5 cm off passed at 2x. 1.5x of the old limits keeps a margin.
+    # more than 2 deg or 5 cm off passed at 2x. 1.5x of the old limits keeps a margin (on the fresh held-out set it
+    # let in 8 right poses and 2 wrong ones: docs/runtime.md).
     consistency_deg: float = 2.25
     consistency_m: float = 0.045
     min_constraint: float = 1e-4
