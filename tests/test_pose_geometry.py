@@ -360,7 +360,8 @@ def test_planar_rescue_refuses_a_flipped_table(plane_case) -> None:
 
 def test_planar_rescue_undoes_a_runaway_alignment_of_an_anchored_pose(plane_case, monkeypatch) -> None:
     """On faint grain the photometric alignment can run off even from the right pose. A pose of the global
-    match (anchored) is then kept as registered and accepted; an unanchored one gets only the alignment's result."""
+    match (anchored) is then kept as registered and accepted; an unanchored one gets only the alignment's result.
+    The synthetic table's texture keeps the real alignment on course, so the run-off is imposed here."""
     est, rgb, depth, T_true = plane_case
     monkeypatch.setattr(est, "_align", lambda rgb, depth, K_src, T: (_slid(T, 0.05, -0.04), {}))
     got = est.planar(rgb, depth, K, [T_true], [True])

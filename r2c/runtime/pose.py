@@ -658,9 +658,8 @@ class PoseEstimator:
             # The depth leaves directions free (a plane): the texture may pin them, from the geometric poses.
             planar = None
             if not appearance.ok:
-                refined = geo.details.get("refined", [])
-                origins = geo.details.get("refined_origins", [])
-                planar = self.planar(rgb, depth, K_src, [T for T, _ in refined], [o == "geometry" for o in origins])
+                refined = [T for T, _ in geo.details.get("refined", [])]
+                planar = self.planar(rgb, depth, K_src, refined, geo.anchored)
             if planar is not None:
                 details.update(planar.details, ms={**details["ms"], "total": (time.perf_counter() - t0) * 1e3})
                 return replace(planar, inliers=appearance.inliers, details=details)
@@ -738,11 +737,10 @@ class PoseEstimator:
         no such anchor: on the development views those slid up to 0.67 m along a floor whose texture repeats,
         agreeing there better than the right pose, and only the alignment's verdict counts for them."""
         cfg = self.config
-        flags = (list(anchored) + [False] * len(candidates))[: len(candidates)]
         distinct: list[tuple[np.ndarray, bool]] = []
-        for T, anchor in zip(candidates, flags, strict=True):
+        for i, T in enumerate(candidates):
             if all(poses_apart(T, k, 1.0, 0.01) for k, _ in distinct):
-                distinct.append((np.asarray(T, np.float64), bool(anchor)))
+                distinct.append((np.asarray(T, np.float64), i < len(anchored) and bool(anchored[i])))
             if len(distinct) >= cfg.planar_candidates:
                 break
         best: tuple[float, np.ndarray, Any] | None = None

@@ -619,9 +619,9 @@ def summary(details: dict[str, Any]) -> str:
 class GeometricResult:
     """What the geometric path found: ``T_dst_src`` (4, 4), ``ok``, ``confidence`` in [0, 1], ``reason`` (one
     sentence), ``degenerate`` (the geometry alone cannot pin the pose: a plane, too few points) and ``details``
-    (figures and timings; ``refined`` lists every refined candidate as (T, score), ``refined_origins`` where
-    each came from: ``"geometry"`` for the global match's, ``"appearance"`` for a given candidate's) and
-    ``agreement``, the picked pose's (None when nothing was refined)."""
+    (figures and timings; ``refined`` lists every refined candidate as (T, score)), ``agreement``, the picked
+    pose's (None when nothing was refined), and ``anchored``, for each entry of ``refined``, whether it came from
+    the global feature match (False: a given candidate, as proposed or refined)."""
 
     T_dst_src: np.ndarray
     ok: bool
@@ -630,6 +630,7 @@ class GeometricResult:
     degenerate: bool
     details: dict[str, Any]
     agreement: Agreement | None = None
+    anchored: tuple[bool, ...] = ()
 
 
 def agreement_confidence(a: Agreement, consistent: bool, config: RegistrationConfig) -> float:
@@ -736,7 +737,6 @@ class GeometricRegistrar:
             mutual=int(np.count_nonzero(mutual)),
             hypotheses=len(hyps),
             refined=[(T, s) for T, s, *_ in refined],
-            refined_origins=[o for *_, o in refined],
         )
         if not refined:
             details["ms"] = {"total": (t3 - t0) * 1e3}
@@ -782,4 +782,5 @@ class GeometricRegistrar:
             reason = f"accepted ({origin}): {text}, confidence {conf:.2f}."
         else:
             reason = f"refused: {text} (needs {cfg.min_share:.0%} and {cfg.min_correlation:.2f})."
-        return GeometricResult(T, ok, conf, reason, degenerate, details, ag)
+        anchored = tuple(o == "geometry" for *_, o in refined)
+        return GeometricResult(T, ok, conf, reason, degenerate, details, ag, anchored)
