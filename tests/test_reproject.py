@@ -408,6 +408,52 @@ def test_visibility_check_drops_what_an_unseen_surface_hides() -> None:
     assert np.concatenate(err_flagged).mean() > 2 * np.concatenate(err_kept).mean()
 
 
+def _occlusion_one_by_one(depth_src, K_src, depth_dst, valid_dst, K_dst, T_dst_src, tol=0.03):
+    """The visibility test written out per pixel and per fraction, as its docstring states it."""
+    T = np.linalg.inv(T_dst_src)
+    seen = np.where(np.isfinite(depth_src) & (depth_src > 0), depth_src, 0.0)
+    hs, ws = depth_src.shape
+    out = np.zeros(valid_dst.shape, bool)
+    for v, u in zip(*np.nonzero(valid_dst), strict=True):
+        ray = np.linalg.inv(K_dst) @ (u, v, 1.0) * depth_dst[v, u]
+        for s in (0.5, 0.7, 0.85, 0.93):
+            q = T[:3, :3] @ (s * ray) + T[:3, 3]
+            if q[2] <= 1e-3:
+                continue  # behind the moved camera: out of its view, empty
+            x = K_src @ (q / q[2])
+            c, r = int(np.rint(x[0])), int(np.rint(x[1]))
+            if not (0 <= c < ws and 0 <= r < hs):
+                continue
+            around = seen[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2].max()  # the farthest surface within a pixel
+            out[v, u] |= around > 0 and q[2] > around * (1 + tol)
+    return out
+
+
+@pytest.mark.parametrize(
+    "move", [((0, 10, 0), (0.3, 0.0, -0.3)), ((0, 25, 0), (0.45, 0.0, 0.1)), ((0, -15, 0), (-0.3, 0.05, 0.7))]
+)
+def test_visibility_check_matches_the_test_done_pixel_by_pixel(move) -> None:
+    # A box before a wall seen by a camera moved back, round the scene, and forward into it (some lines of
+    # sight then pass behind the moved camera, many leave its image): the vectorised check must flag exactly the
+    # pixels the per-pixel test flags.
+    from r2c.runtime.visibility import unseen_occlusion
+
+    h, w = 24, 32
+    k = intrinsics(30.0, h, w)
+    depth_src = np.full((h, w), 2.0, np.float32)
+    depth_src[8:16, 10:20] = 1.4
+    depth_src[0, :5] = np.nan
+    depth_src[3, 3] = -1.0
+    rng = np.random.default_rng(3)
+    depth_dst = (1.2 + 1.5 * rng.random((h, w))).astype(np.float32)
+    valid = rng.random((h, w)) > 0.2
+    T = pose(*move)
+    got = unseen_occlusion(depth_src, k, depth_dst, valid, k, T)
+    want = _occlusion_one_by_one(depth_src, k, depth_dst, valid, k, T)
+    assert want.any()
+    assert np.array_equal(got, want)
+
+
 # ----------------------------------------------------------------------------------------------- interpolation
 
 

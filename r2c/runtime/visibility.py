@@ -17,6 +17,8 @@ seldom seen by the moved one).
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 
 import cv2
@@ -25,6 +27,9 @@ import numpy as np
 # Where along the line of sight (fractions of the point's depth) to look for unknown space; tuned on the
 # shifts-dev224 development views (0.6/0.85 or a larger margin did no better).
 FRACTIONS = (0.5, 0.7, 0.85, 0.93)
+_CACHE: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+_CACHE_SIZE = 4
+_CACHE_LOCK = threading.Lock()
 
 
 def unseen_occlusion(
@@ -54,36 +59,61 @@ def unseen_occlusion(
         fractions: where along the line of sight to test, as fractions of the point's depth.
     """
     h, w = valid_dst.shape
-    v, u = np.nonzero(valid_dst)
-    out = np.zeros((h, w), bool)
-    if len(v) == 0:
-        return out
-    z = depth_dst[v, u].astype(np.float32)
-    T_src_dst = np.linalg.inv(np.asarray(T_dst_src, np.float64))
-    R, t = T_src_dst[:3, :3].astype(np.float32), T_src_dst[:3, 3].astype(np.float32)
-    # The line of sight in the moved camera: q(s) = s * z * (R @ ray) + t, ray = K_dst^-1 (u, v, 1).
-    x = ((u - K_dst[0, 2]) / K_dst[0, 0]).astype(np.float32) * z
-    y = ((v - K_dst[1, 2]) / K_dst[1, 1]).astype(np.float32) * z
-    dx, dy, dz = (R[i, 0] * x + R[i, 1] * y + R[i, 2] * z for i in range(3))
+    # Dense over the whole image (invalid pixels are computed and masked at the end): at 224x224 the valid pixels
+    # are most of it, and gathering them (nonzero, fancy indexing) cost more than the arithmetic it saved.
+    rays, b = _lines_of_sight(K_src, K_dst, T_dst_src, (h, w))
+    z = np.where(valid_dst, depth_dst, 0).astype(np.float32, copy=False)
+    pu, pv, pz = rays[0] * z, rays[1] * z, rays[2] * z
     # The farthest observed surface around each pixel: a line of sight counts as passing behind only if it is
     # behind every surface within a pixel, so rounding at a depth edge (foreground beside background) cannot
-    # flag a point its own camera sees.
+    # flag a point its own camera sees. Unobserved pixels (and out of view, remap's border) count as empty.
     seen = np.where(np.isfinite(depth_src) & (depth_src > 0), depth_src, 0).astype(np.float32)
-    observed = cv2.dilate(seen, np.ones((3, 3), np.uint8)).ravel()
+    observed = cv2.dilate(seen, np.ones((3, 3), np.uint8))
     observed[observed <= 0] = np.inf
-    hs, ws = depth_src.shape
-    fx, fy, cx, cy, skew = (np.float32(K_src[0, 0]), np.float32(K_src[1, 1]), np.float32(K_src[0, 2]),
-                            np.float32(K_src[1, 2]), np.float32(K_src[0, 1]))  # fmt: skip
-    hidden = np.zeros(len(z), bool)
+    hidden = np.zeros((h, w), bool)
+    limit = np.float32(1.0 + tolerance)
     for s in fractions:
         s = np.float32(s)
-        qx, qy, qz = s * dx + t[0], s * dy + t[1], s * dz + t[2]
-        front = qz > 1e-3
-        inv = np.float32(1.0) / np.where(front, qz, np.float32(1.0))
-        uu = np.rint(fx * qx * inv + skew * qy * inv + cx)
-        vv = np.rint(fy * qy * inv + cy)
-        inside = front & (uu >= 0) & (uu < ws) & (vv >= 0) & (vv < hs)
-        flat = np.where(inside, vv * ws + uu, 0).astype(np.intp)
-        hidden |= inside & (qz > np.take(observed, flat) * np.float32(1.0 + tolerance))
-    out[v[hidden], u[hidden]] = True
-    return out
+        qz = s * pz + b[2]
+        with np.errstate(divide="ignore", invalid="ignore"):  # qz = 0 gives inf / NaN: replaced just below
+            inv = np.float32(1.0) / qz
+            mu = (s * pu + b[0]) * inv
+            mv = (s * pv + b[1]) * inv
+        behind = qz <= 1e-3  # behind (or at) the moved camera: out of its view
+        mu[behind] = -8.0
+        mv[behind] = -8.0
+        # Nearest-pixel lookup (remap rounds to the nearest integer, as np.rint); out of the image -> +inf.
+        surface = cv2.remap(observed, mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
+        hidden |= qz > surface * limit
+    return hidden & valid_dst
+
+
+def _lines_of_sight(
+    K_src: np.ndarray, K_dst: np.ndarray, T_dst_src: np.ndarray, size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """float32 (3, h, w) ``H (u, v, 1)`` per training-camera pixel and float32 (3,) ``b``: the point at fraction s
+    of depth z along a pixel's line of sight images in the moved camera at ``s * z * H (u, v, 1) + b``
+    (homogeneous; H = K_src R K_dst^-1, b = K_src t of the training -> moved transform). Kept per geometry: a
+    calibrated robot asks for one."""
+    K_src, K_dst, T = (np.asarray(m, np.float64) for m in (K_src, K_dst, T_dst_src))
+    key = b"".join((K_src.tobytes(), K_dst.tobytes(), T.tobytes(), np.asarray(size, np.int64).tobytes()))
+    with _CACHE_LOCK:
+        hit = _CACHE.get(key)
+        if hit is not None:
+            _CACHE.move_to_end(key)
+            return hit
+    T_src_dst = np.linalg.inv(T)
+    H = K_src @ T_src_dst[:3, :3] @ np.linalg.inv(K_dst)
+    h, w = size
+    us = np.arange(w, dtype=np.float64)
+    vs = np.arange(h, dtype=np.float64)[:, None]
+    rays = np.empty((3, h, w), np.float32)
+    for i in range(3):
+        rays[i] = H[i, 0] * us + (H[i, 1] * vs + H[i, 2])
+    rays.flags.writeable = False
+    entry = (rays, (K_src @ T_src_dst[:3, 3]).astype(np.float32))
+    with _CACHE_LOCK:
+        _CACHE[key] = entry
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return entry
