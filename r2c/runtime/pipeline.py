@@ -200,7 +200,7 @@ class RestorePipeline:
         calibration: the camera geometry (see :class:`Calibration`); replace it with :meth:`set_calibration`.
         max_gap, depth_tolerance: crack closing of :func:`r2c.runtime.reproject`.
         visibility_check: drop to holes the re-rendered pixels that a surface the moved camera never saw may
-            hide (:func:`r2c.runtime.visibility.unseen_occlusion`, 2-4 ms at 224x224); without it the z-buffer
+            hide (:func:`r2c.runtime.visibility.unseen_occlusion`, 1-2.5 ms at 224x224); without it the z-buffer
             shows the background through such surfaces, confidently wrong. On by default.
         interpolation: how re-rendered pixels get their colour (:func:`r2c.runtime.reproject`): ``"bilinear"``
             (default) reads each surface point at its sub-pixel position in the moved camera's image (~1 ms at
@@ -218,7 +218,7 @@ class RestorePipeline:
             reference-guided ``restorer`` gets no usable reference: such a model is trained for the
             no-reference case only and does better there than the reference model run without one.
         shading: before a reference-guided model restores a step with a usable reference, the re-render's valid
-            pixels get the reference's low-pass shading (:func:`r2c.runtime.shading.correct_shading`, ~3 ms): a
+            pixels get the reference's low-pass shading (:func:`r2c.runtime.shading.correct_shading`, ~2 ms): a
             moved camera sees surfaces under another light; None = leave them as re-rendered.
         keep_valid_below: when an image-only model (``restorer`` or ``fallback``) restores a step with fewer than
             this share of pixels missing, the re-render's valid pixels are kept and only the holes come from the

@@ -432,7 +432,7 @@ def reproject(
             by which a surface must be nearer to cover a pixel during crack closing.
         visibility_check: also drop to holes the pixels the destination camera may not really see: its line of
             sight passes behind a surface the source camera observed, where an unseen occluder may be
-            (:func:`r2c.runtime.visibility.unseen_occlusion`; 2-4 ms at 224x224). Off = the plain z-buffer, which
+            (:func:`r2c.runtime.visibility.unseen_occlusion`; 1-2.5 ms at 224x224). Off = the plain z-buffer, which
             shows the background through surfaces the source camera never saw.
         interpolation: ``"nearest"``: each pixel shows its splatted (or crack-closing) source pixel's colour.
             ``"bilinear"``: its surface point is projected back into the source and the colour read there at
