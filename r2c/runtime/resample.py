@@ -28,9 +28,12 @@ _LOCK = threading.Lock()
 _NEAR = 1e-4
 
 
-def _back_rays(k_src: np.ndarray, k_dst: np.ndarray, pose: np.ndarray, dst_hw: tuple[int, int]):
-    """(3, H', W') float32 ``K_src R^T K_dst^-1 [u, v, 1]`` and (3,) ``K_src R^T t``: a destination pixel at depth
-    z is the source point ``z * rays - offset`` (homogeneous). Cached per calibration, like the splat's rays."""
+def back_rays(
+    k_src: np.ndarray, k_dst: np.ndarray, pose: np.ndarray, dst_hw: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(3, H', W') float32 ``K_src R^T K_dst^-1 [u, v, 1]`` and (3,) float32 ``K_src R^T t`` for ``pose`` = T_dst_src
+    (R, t) (float64 arrays): a destination pixel at depth z is the source point ``z * rays - offset`` (homogeneous,
+    in the source camera's image). Cached per calibration, like the splat's rays (read-only arrays)."""
     key = b"".join((k_src.tobytes(), k_dst.tobytes(), pose.tobytes(), np.asarray(dst_hw, np.int64).tobytes()))
     with _LOCK:
         hit = _CACHE.get(key)
@@ -45,7 +48,9 @@ def _back_rays(k_src: np.ndarray, k_dst: np.ndarray, pose: np.ndarray, dst_hw: t
     rays = np.empty((3, h, w), np.float32)
     for i in range(3):
         rays[i] = m[i, 0] * us + (m[i, 1] * vs + m[i, 2])
-    entry = (rays, (k_src @ rot_t @ pose[:3, 3]).astype(np.float32))
+    offset = (k_src @ rot_t @ pose[:3, 3]).astype(np.float32)
+    rays.flags.writeable = offset.flags.writeable = False  # shared by every caller of this calibration
+    entry = (rays, offset)
     with _LOCK:
         _CACHE[key] = entry
         while len(_CACHE) > _CACHE_SIZE:
@@ -86,7 +91,7 @@ def resample_colours(
     pixels resampled.
     """
     h, w = depth_src.shape
-    rays, offset = _back_rays(k_src, k_dst, pose, valid.shape)
+    rays, offset = back_rays(k_src, k_dst, pose, valid.shape)
     pz = depth_dst * rays[2] - offset[2]
     with np.errstate(invalid="ignore", divide="ignore"):
         su = cv2.divide(depth_dst * rays[0] - offset[0], pz)

@@ -17,19 +17,16 @@ seldom seen by the moved one).
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
 from collections.abc import Sequence
 
 import cv2
 import numpy as np
 
+from r2c.runtime.resample import back_rays
+
 # Where along the line of sight (fractions of the point's depth) to look for unknown space; tuned on the
 # shifts-dev224 development views (0.6/0.85 or a larger margin did no better).
 FRACTIONS = (0.5, 0.7, 0.85, 0.93)
-_CACHE: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
-_CACHE_SIZE = 4
-_CACHE_LOCK = threading.Lock()
 
 
 def unseen_occlusion(
@@ -61,7 +58,11 @@ def unseen_occlusion(
     h, w = valid_dst.shape
     # Dense over the whole image (invalid pixels are computed and masked at the end): at 224x224 the valid pixels
     # are most of it, and gathering them (nonzero, fancy indexing) cost more than the arithmetic it saved.
-    rays, b = _lines_of_sight(K_src, K_dst, T_dst_src, (h, w))
+    # The point at fraction s of depth z along a training-camera pixel's line of sight images in the moved camera
+    # at s * z * rays - offset (homogeneous; rays = K_src R^T K_dst^-1 (u, v, 1), kept per calibration).
+    K_src, K_dst, T_dst_src = (np.asarray(m, np.float64) for m in (K_src, K_dst, T_dst_src))
+    rays, offset = back_rays(K_src, K_dst, T_dst_src, (h, w))
+    b = -offset
     z = np.where(valid_dst, depth_dst, 0).astype(np.float32, copy=False)
     pu, pv, pz = rays[0] * z, rays[1] * z, rays[2] * z
     # The farthest observed surface around each pixel: a line of sight counts as passing behind only if it is
@@ -86,34 +87,3 @@ def unseen_occlusion(
         surface = cv2.remap(observed, mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
         hidden |= qz > surface * limit
     return hidden & valid_dst
-
-
-def _lines_of_sight(
-    K_src: np.ndarray, K_dst: np.ndarray, T_dst_src: np.ndarray, size: tuple[int, int]
-) -> tuple[np.ndarray, np.ndarray]:
-    """float32 (3, h, w) ``H (u, v, 1)`` per training-camera pixel and float32 (3,) ``b``: the point at fraction s
-    of depth z along a pixel's line of sight images in the moved camera at ``s * z * H (u, v, 1) + b``
-    (homogeneous; H = K_src R K_dst^-1, b = K_src t of the training -> moved transform). Kept per geometry: a
-    calibrated robot asks for one."""
-    K_src, K_dst, T = (np.asarray(m, np.float64) for m in (K_src, K_dst, T_dst_src))
-    key = b"".join((K_src.tobytes(), K_dst.tobytes(), T.tobytes(), np.asarray(size, np.int64).tobytes()))
-    with _CACHE_LOCK:
-        hit = _CACHE.get(key)
-        if hit is not None:
-            _CACHE.move_to_end(key)
-            return hit
-    T_src_dst = np.linalg.inv(T)
-    H = K_src @ T_src_dst[:3, :3] @ np.linalg.inv(K_dst)
-    h, w = size
-    us = np.arange(w, dtype=np.float64)
-    vs = np.arange(h, dtype=np.float64)[:, None]
-    rays = np.empty((3, h, w), np.float32)
-    for i in range(3):
-        rays[i] = H[i, 0] * us + (H[i, 1] * vs + H[i, 2])
-    rays.flags.writeable = False
-    entry = (rays, (K_src @ T_src_dst[:3, 3]).astype(np.float32))
-    with _CACHE_LOCK:
-        _CACHE[key] = entry
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    return entry
