@@ -18,6 +18,7 @@ from r2c.runtime.registration import (
     RegistrationConfig,
     _kabsch,
     _Tree,
+    _VoxelHash,
     agreement,
     backproject,
     make_cloud,
@@ -167,6 +168,28 @@ def test_estimate_repeats_whatever_ran_before(scene_estimator: PoseEstimator) ->
     again = scene_estimator.estimate(rgb, depth, K)
     assert first.ok == again.ok and first.reason == again.reason
     assert np.array_equal(first.T_dst_src, again.T_dst_src)
+
+
+@pytest.mark.parametrize("reach", [1, 2])
+def test_voxel_grid_finds_the_nearest_point_within_its_reach(reach: int) -> None:
+    # The ICP's neighbour lookup: within `reach` cells of a query's cell it must return the nearest cloud point
+    # (the brute-force one), and -1 / inf where no cell there holds one or the query is beyond the grid.
+    rng = np.random.default_rng(7)
+    pts = voxel_downsample(rng.uniform(0.0, 0.3, (4000, 3)), 0.02)
+    grid = _VoxelHash(pts, 0.02)
+    # Queries up to a cell beyond the cloud (the grid's margin), on it, and far outside the grid.
+    query = np.concatenate([rng.uniform(-0.015, 0.315, (600, 3)), pts[:50] + 0.003, [[5.0, 5.0, 5.0]]])
+    idx, sqd = grid.nearest(query, reach=reach)
+    cell = np.floor(query / 0.02).astype(int)
+    own = np.floor(pts / 0.02).astype(int)
+    for q, c, i, d in zip(query, cell, idx, sqd, strict=True):
+        near = np.all(np.abs(own - c) <= reach, axis=1)
+        if not near.any():
+            assert i == -1 and d == np.inf
+            continue
+        dist = ((pts - q) ** 2).sum(axis=1)
+        assert i >= 0 and near[i] and np.isclose(d, dist[near].min(), rtol=0, atol=1e-15)
+    assert idx[-1] == -1 and (idx[:-1] >= 0).sum() > 300
 
 
 def test_ransac_recovers_a_rigid_motion_among_outliers() -> None:

@@ -170,7 +170,8 @@ class _VoxelHash:
 
     def nearest(self, query: np.ndarray, reach: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """(index int (N,), squared distance (N,)) of the nearest cloud point among the cells within ``reach``
-        of each query's cell; index -1 and distance inf where none is."""
+        of each query's cell; index -1 and distance inf where none is, or where those cells leave the grid (a
+        query more than ``margin - reach`` cells beyond the cloud's bounding box)."""
         base = np.floor(query / self.cell).astype(np.int64) - self.lo
         inside = np.all((base >= reach) & (base < np.array(self.shape) - reach), axis=1)
         base = np.where(inside[:, None], base, reach)  # outside the grid: look at a corner, then discard
@@ -340,7 +341,7 @@ def ransac(
     T = _kabsch(s[ok], d[ok])
     tau2 = cfg.ransac_distance**2
     # |R s + t - d|^2 = |s|^2 + |d|^2 + |t|^2 + 2 (R^T t).s - 2 t.d - 2 vec(R).vec(d s^T): linear in a per-point
-    # and a per-pose vector, so every pose scores against every correspondence in one matrix product (~100x the
+    # and a per-pose vector, so every pose scores against every correspondence in one matrix product (~15x the
     # speed of moving each point by each pose; float64, so only a distance within ~1e-15 m^2 of the threshold
     # could count otherwise).
     ones = np.ones((len(src), 1))
