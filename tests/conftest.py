@@ -13,6 +13,21 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _no_wandb_service_left() -> object:
+    """A training test's offline wandb run is finished and its wandb-core service stopped after the test: the
+    service otherwise lives as long as the pytest process and, idle, can keep a core busy for every later test."""
+    yield
+    import sys
+
+    wandb = sys.modules.get("wandb")
+    if wandb is None:
+        return
+    if wandb.run is not None:
+        wandb.finish(quiet=True)
+    wandb.teardown()
 EXAMPLES = REPO_ROOT / "datasets" / "examples"
 
 
