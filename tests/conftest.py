@@ -26,7 +26,7 @@ def _no_wandb_service_left() -> object:
     if wandb is None:
         return
     if wandb.run is not None:
-        wandb.finish(quiet=True)
+        wandb.finish()
     wandb.teardown()
 EXAMPLES = REPO_ROOT / "datasets" / "examples"
 
