@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = REPO_ROOT / "datasets" / "examples"
 
 
 @pytest.fixture(autouse=True)
@@ -20,15 +22,12 @@ def _no_wandb_service_left() -> object:
     """A training test's offline wandb run is finished and its wandb-core service stopped after the test: the
     service otherwise lives as long as the pytest process and, idle, can keep a core busy for every later test."""
     yield
-    import sys
-
     wandb = sys.modules.get("wandb")
     if wandb is None:
         return
     if wandb.run is not None:
         wandb.finish()
     wandb.teardown()
-EXAMPLES = REPO_ROOT / "datasets" / "examples"
 
 
 @pytest.fixture(scope="session")

@@ -341,9 +341,9 @@ def ransac(
     T = _kabsch(s[ok], d[ok])
     tau2 = cfg.ransac_distance**2
     # |R s + t - d|^2 = |s|^2 + |d|^2 + |t|^2 + 2 (R^T t).s - 2 t.d - 2 vec(R).vec(d s^T): linear in a per-point
-    # and a per-pose vector, so every pose scores against every correspondence in one matrix product (~15x the
-    # speed of moving each point by each pose; float64, so only a distance within ~1e-15 m^2 of the threshold
-    # could count otherwise).
+    # and a per-pose vector, so every pose scores against every correspondence in one matrix product (~30x the
+    # speed of moving each point by each pose, the same counts on the development views; float64, so only a
+    # distance within ~1e-15 m^2 of the threshold could count otherwise).
     ones = np.ones((len(src), 1))
     per_point = np.concatenate([src, dst, (dst[:, :, None] * src[:, None, :]).reshape(-1, 9), ones], axis=1)
     lengths = np.einsum("ci,ci->c", src, src) + np.einsum("ci,ci->c", dst, dst)
