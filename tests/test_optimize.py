@@ -75,6 +75,8 @@ def _views(h: int = 40, w: int = 52, seed: int = 1) -> tuple[np.ndarray, np.ndar
         REF_CONFIG,
         {**REF_CONFIG, "pixel_unshuffle": 3},
         {**REF_CONFIG, "pixel_unshuffle": 4, "width": 12},  # r2c-fast4-ref's factor
+        {**REF_CONFIG, "pixel_unshuffle": 4, "width": 12, "intro_kernel": 1},  # r2c-fast4s-ref's 1x1 intro
+        {**REF_CONFIG, "intro_kernel": 5},
     ],
 )
 def test_fast_graph_computes_the_same_function(config: dict) -> None:

@@ -10,6 +10,7 @@ from r2c.model.nafnet import (
     load_image_weights,
     preset_name,
     resolve_config,
+    slim_state,
 )
 
 __all__ = [
@@ -22,4 +23,5 @@ __all__ = [
     "load_image_weights",
     "preset_name",
     "resolve_config",
+    "slim_state",
 ]

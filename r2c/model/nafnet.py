@@ -111,6 +111,9 @@ class NAFNetConfig:
     padded to a multiple of 2**L). middle_blocks: blocks at 1/2**L resolution. img_channel: 3 for RGB.
     pixel_unshuffle: space-to-depth factor s; the network runs on (s*s*img_channel)-channel images at 1/s of the
     resolution and the input is padded to a multiple of s * 2**L. 1 = the official architecture.
+    intro_kernel: kernel size of ``intro`` (odd; 3 in the official architecture). 1 on pixel-unshuffled input
+    maps each s x s patch to features on its own (the blocks' depthwise convolutions bring the context): at
+    s = 4 it is a ninth of ``intro``'s arithmetic, its most expensive layer at 224x224.
     """
 
     width: int = 16
@@ -120,6 +123,7 @@ class NAFNetConfig:
     img_channel: int = 3
     pixel_unshuffle: int = 1
     inputs: tuple[str, ...] = ("image",)
+    intro_kernel: int = 3
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inputs", tuple(str(i) for i in self.inputs))
@@ -136,6 +140,8 @@ class NAFNetConfig:
         blocks = (*self.enc_blocks, *self.dec_blocks, self.middle_blocks)
         if self.width < 1 or self.img_channel < 1 or self.pixel_unshuffle < 1 or any(b < 0 for b in blocks):
             raise R2CError(f"invalid NAFNet configuration {self.to_dict()}: sizes must be positive.")
+        if self.intro_kernel < 1 or self.intro_kernel % 2 == 0:
+            raise R2CError(f"NAFNet intro_kernel must be a positive odd number, got {self.intro_kernel}.")
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/YAML-friendly dict (lists instead of tuples)."""
@@ -176,6 +182,10 @@ INPUT_SETS: tuple[tuple[str, ...], ...] = (("image",), ("image", "valid"), ("ima
 # - r2c-fast4-ref: reference-guided R2C on 4x4 pixel-unshuffled input at width 24 (r2c-fast's blocks, 1.0 M): the
 #   levels at a quarter of the input resolution, 0.63x r2c-fast-ref's ONNX Runtime time at 224x224 (11.8 against
 #   18.7 ms on one thread of the 2-core CPU), for the 15 ms pipeline target.
+# - r2c-fast4s-ref: r2c-fast4-ref slimmed where ONNX Runtime spends its time rather than its arithmetic: a 1x1
+#   ``intro`` on the unshuffled patches, one block per encoder level and one middle block ((1,1,1)/1/(1,1,1),
+#   0.6 M); 0.77x r2c-fast4-ref's rewritten graph at 224x224 (6.8 against 8.8 ms, 2 threads, interleaved). Warm
+#   starts from a trained r2c-fast4-ref (:func:`slim_state`).
 PRESETS: dict[str, NAFNetConfig] = {
     "sidd-w32": NAFNetConfig(32, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
     "sidd-w64": NAFNetConfig(64, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
@@ -195,6 +205,9 @@ PRESETS: dict[str, NAFNetConfig] = {
     ),
     "r2c-fast4-ref": NAFNetConfig(
         24, (1, 1, 2), 2, (1, 1, 1), pixel_unshuffle=4, inputs=("image", "valid", "reference")
+    ),
+    "r2c-fast4s-ref": NAFNetConfig(
+        24, (1, 1, 1), 1, (1, 1, 1), pixel_unshuffle=4, inputs=("image", "valid", "reference"), intro_kernel=1
     ),
 }
 DEFAULT_PRESET = "r2c-lite"
@@ -220,14 +233,16 @@ class NAFNet(nn.Module):
         img_channel: int = 3,
         pixel_unshuffle: int = 1,
         inputs: Sequence[str] = ("image",),
+        intro_kernel: int = 3,
     ) -> None:
         super().__init__()
         self.config = NAFNetConfig(
             width, tuple(enc_blocks), middle_blocks, tuple(dec_blocks), img_channel, int(pixel_unshuffle),
-            tuple(inputs),
+            tuple(inputs), int(intro_kernel),
         )
         inner_channels = img_channel * self.config.pixel_unshuffle**2
-        self.intro = nn.Conv2d(self.config.in_channels * self.config.pixel_unshuffle**2, width, 3, padding=1)
+        k = self.config.intro_kernel
+        self.intro = nn.Conv2d(self.config.in_channels * self.config.pixel_unshuffle**2, width, k, padding=k // 2)
         self.ending = nn.Conv2d(width, inner_channels, 3, padding=1, bias=True)
         self.encoders = nn.ModuleList()
         self.decoders = nn.ModuleList()
@@ -344,7 +359,9 @@ def load_image_weights(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> N
     merged = {}
     for name, value in state_dict.items():
         target = own[name]
-        if name == "intro.weight" and value.shape != target.shape and value.shape[1] <= target.shape[1]:
+        # Only a narrower input side widens (the same outputs and kernel): anything else is refused below.
+        widens = name == "intro.weight" and value.ndim == 4 and value.shape[1] < target.shape[1]
+        if widens and (value.shape[0], *value.shape[2:]) == (target.shape[0], *target.shape[2:]):
             widened = torch.zeros_like(target)
             widened[:, : value.shape[1]] = value
             value = widened
@@ -385,6 +402,30 @@ def deepen_state(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> dict[st
     return deepened
 
 
+def slim_state(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Fit the state dict of a NAFNet with more blocks per level, or a larger ``intro`` kernel, to ``net``.
+
+    Each encoder level, the middle and each decoder level keep their first blocks (the later ones, residual
+    branches, are dropped), and a larger ``intro`` kernel is cropped to its centre taps (the weights that read the
+    pixel's own patch). The result is a good start for fine-tuning, not the same function. A state dict that
+    already fits, or whose layout differs in any other way, is returned unchanged (for :func:`load_image_weights`
+    to accept or refuse).
+    """
+    own = net.state_dict()
+    if set(state_dict) == set(own) and all(state_dict[k].shape == own[k].shape for k in own):
+        return dict(state_dict)
+    blocks = ("encoders.", "decoders.", "middle_blks.")
+    slimmed = {name: value for name, value in state_dict.items() if name in own or not name.startswith(blocks)}
+    intro = slimmed.get("intro.weight")
+    target = own.get("intro.weight")
+    if intro is not None and target is not None and intro.shape[-1] > target.shape[-1]:
+        trim = (intro.shape[-1] - target.shape[-1]) // 2
+        slimmed["intro.weight"] = intro[..., trim : intro.shape[-2] - trim, trim : intro.shape[-1] - trim].clone()
+    if set(slimmed) != set(own):
+        return dict(state_dict)
+    return slimmed
+
+
 def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides: Mapping[str, Any] | None = None
                    ) -> NAFNetConfig:
     """Turn a preset name, a dict (optionally with a ``preset`` key plus field overrides) or a config into a config.
@@ -410,7 +451,7 @@ def resolve_config(net: str | Mapping[str, Any] | NAFNetConfig | None, overrides
     if unknown:
         raise R2CError(f"unknown NAFNet option(s) {', '.join(unknown)}; valid: preset, {', '.join(sorted(valid))}.")
     merged = {**base, **extra}
-    missing = sorted(valid - set(merged) - {"img_channel", "pixel_unshuffle", "inputs"})
+    missing = sorted(valid - set(merged) - {"img_channel", "pixel_unshuffle", "inputs", "intro_kernel"})
     if missing:
         raise R2CError(f"NAFNet configuration without a preset needs {', '.join(missing)}.")
     return NAFNetConfig(**merged)

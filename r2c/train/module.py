@@ -32,6 +32,7 @@ from r2c.model import (
     load_image_weights,
     preset_name,
     resolve_config,
+    slim_state,
 )
 from r2c.train.init_weights import read_weights
 
@@ -55,9 +56,11 @@ class R2CModule(L.LightningModule):
         init_weights: start from these weights (an r2c checkpoint, an official NAFNet ``.pth``, a
             ``.safetensors`` file or an exported r2c ``.onnx``; see :func:`r2c.train.init_weights.read_weights`);
             an image-only file initialises a conditioned network's image path, and one of a network one level
-            shallower is deepened to this one (:func:`r2c.model.nafnet.deepen_state`). Optimiser and schedule start
-            fresh; to continue a run with its optimiser, resume it with ``--ckpt_path`` instead. Read when
-            training starts (a resume's checkpoint then overrides them), so loading a checkpoint never needs it.
+            shallower is deepened to this one (:func:`r2c.model.nafnet.deepen_state`), one with more blocks per
+            level or a larger ``intro`` kernel slimmed to it (:func:`r2c.model.nafnet.slim_state`). Optimiser
+            and schedule start fresh; to continue a run with its optimiser, resume it with ``--ckpt_path``
+            instead. Read when training starts (a resume's checkpoint then overrides them), so loading a
+            checkpoint never needs it.
     """
 
     def __init__(
@@ -124,7 +127,7 @@ class R2CModule(L.LightningModule):
         if self.hparams.get("init_weights"):
             self._init_state = read_weights(self.hparams.init_weights)  # kept for setup(): read the file once
             probe = build_nafnet(self.net.config)
-            load_image_weights(probe, deepen_state(probe, self._init_state))
+            load_image_weights(probe, slim_state(probe, deepen_state(probe, self._init_state)))
 
     def build_criterion(self) -> R2CLoss:
         hp = self.hparams
@@ -137,7 +140,7 @@ class R2CModule(L.LightningModule):
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.hparams.get("init_weights"):
             state = self._init_state if self._init_state is not None else read_weights(self.hparams.init_weights)
-            load_image_weights(self.net, deepen_state(self.net, state))
+            load_image_weights(self.net, slim_state(self.net, deepen_state(self.net, state)))
             self._init_state = None
         if stage == "fit" and self.criterion is None:
             self.criterion = self.build_criterion()
