@@ -167,6 +167,28 @@ def test_pipeline_passes_mask_and_reference(ref_onnx: tuple[Path, NAFNet]) -> No
         with_ref.set_reference(reference[:, :10])
 
 
+def test_pipeline_runs_the_same_step_with_and_without_a_second_thread(ref_onnx: tuple[Path, NAFNet]) -> None:
+    path, _ = ref_onnx
+    (h, w), rgb, depth, cal = _textured_wall(seed=4)
+    serial = RestorePipeline(path, cal, parallel=False)
+    rendered = serial.rerender(rgb, depth)
+    # The training camera saw the wall 10 % brighter: the gate keeps it and the shading correction has work.
+    brighter = np.clip(rendered.image.astype(np.float32) * 1.1, 0, 255).astype(np.uint8)
+    fitting = np.where(rendered.valid[..., None], brighter, np.uint8(128))
+    parallel = RestorePipeline(path, cal)
+    used = []
+    for reference in (fitting, np.full((h, w, 3), 90, np.uint8), None):  # kept, refused by the gate, none
+        serial.set_reference(reference)
+        parallel.set_reference(reference)
+        a, b = serial.step(rgb, depth), parallel.step(rgb, depth)
+        np.testing.assert_array_equal(b.image, a.image)
+        assert (b.reference_used, b.reference_agreement) == (a.reference_used, a.reference_agreement)
+        used.append(a.reference_used)
+    assert used == [True, False, False]
+    assert not np.array_equal(correct_shading(rendered.image, rendered.valid, fitting), rendered.image)
+    assert parallel.parallel and not serial.parallel
+
+
 def test_pipeline_gives_the_model_the_references_shading(ref_onnx: tuple[Path, NAFNet]) -> None:
     path, _ = ref_onnx
     _, rgb, depth, cal = _textured_wall(seed=3)

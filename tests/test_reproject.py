@@ -408,6 +408,25 @@ def test_visibility_check_drops_what_an_unseen_surface_hides() -> None:
     assert np.concatenate(err_flagged).mean() > 2 * np.concatenate(err_kept).mean()
 
 
+def test_parallel_rerender_is_the_serial_one() -> None:
+    # The visibility check on a worker thread beside the sub-pixel colour (RestorePipeline's default) must give
+    # the bytes of the two run one after the other, hidden pixels included (resampled, then dropped).
+    from pathlib import Path
+
+    from r2c.evaluation.shiftset import ShiftSet
+
+    shifts = ShiftSet(Path(__file__).resolve().parents[1] / "datasets" / "examples" / "shifts-mini", family="shift")
+    hidden = 0
+    for item in shifts:
+        args = (item.shifted_rgb, item.depth, item.K_src, item.K_dst, item.T_dst_src, item.nominal_rgb.shape[:2])
+        opts = {"visibility_check": True, "interpolation": "bilinear"}
+        serial, parallel = reproject(*args, **opts), reproject(*args, **opts, parallel=True)
+        for name in ("image", "valid", "depth", "filled"):
+            np.testing.assert_array_equal(getattr(parallel, name), getattr(serial, name), err_msg=f"{item.item} {name}")
+        hidden += int((reproject(*args, interpolation="bilinear").valid & ~serial.valid).sum())
+    assert hidden > 1000
+
+
 def _occlusion_one_by_one(depth_src, K_src, depth_dst, valid_dst, K_dst, T_dst_src, tol=0.03):
     """The visibility test written out per pixel and per fraction, as its docstring states it."""
     T = np.linalg.inv(T_dst_src)
