@@ -231,8 +231,11 @@ def test_bench_pipeline_compares_two_models_in_one_run(ref_model: Path, optimize
     assert result["model"] == ref_model.name and result["compare"]["model"] == optimized.name
     assert result["provider"] == result["compare"]["provider"] == CPU_PROVIDER
     assert result["spinning"] is False and result["compare"]["spinning"] is False
+    assert result["parallel"] is True and result["compare"]["parallel"] is True
     assert set(result["ratio"]) == {"reproject", "restore", "total"}
     assert all(r > 0 for r in result["ratio"].values())
+    assert main(["bench", "pipeline", "--onnx", str(ref_model), "--serial", *flags]) == 0
+    assert json.loads(out.read_text())["parallel"] is False
 
 
 def test_bench_pipeline_refuses_a_missing_model(ref_model: Path, tmp_path: Path, capsys) -> None:

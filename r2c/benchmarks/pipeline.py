@@ -5,7 +5,7 @@ training view with ``RestorePipeline.step``; the stage latencies come from the s
 Target for the lightweight preset (r2c-fast): re-render + restore at 224x224 under 30 ms median on a 2-core CPU.
 
     r2c bench pipeline [--onnx FILE | --preset r2c-fast] [--compare FILE] [--size 224] [--repeats 50]
-                       [--threads 2] [--spinning] [--json FILE]
+                       [--threads 2] [--spinning] [--serial] [--json FILE]
 
 ``--compare FILE`` times a second model in the same run, its steps interleaved with the first's, and prints the
 ratio of the medians: on a loaded machine only such a same-run ratio compares two models fairly.
@@ -40,13 +40,13 @@ def _model(preset: str, workdir: Path) -> Path:
 
 
 def _pipeline(
-    onnx: Path, size: int, threads: int, pose: str, spinning: bool = False
+    onnx: Path, size: int, threads: int, pose: str, spinning: bool = False, parallel: bool = True
 ) -> tuple[Any, np.ndarray, np.ndarray]:
     from r2c.runtime import Calibration, RestorePipeline, Restorer
 
     rgb, depth, k = synthetic_scene(size, size)
     restorer = Restorer(onnx, threads=threads, spinning=spinning)
-    pipe = RestorePipeline(restorer, Calibration(k, k, POSES[pose], (size, size)))
+    pipe = RestorePipeline(restorer, Calibration(k, k, POSES[pose], (size, size)), parallel=parallel)
     if "reference" in pipe.restorer.inputs:
         pipe.set_reference(rgb)  # the unshifted view stands in for a training-camera frame (same cost)
     for _ in range(3):
@@ -62,11 +62,12 @@ def run(
     pose: str,
     compare: Path | None = None,
     spinning: bool = False,
+    parallel: bool = True,
 ) -> dict[str, Any]:
     """Median and p90 stage latencies (ms) of ``repeats`` pipeline steps; with ``compare``, the same for that
     model, its steps interleaved with ``onnx``'s, under ``"compare"`` (with ``"ratio"``: compare / onnx medians)."""
     models = [onnx] if compare is None else [onnx, compare]
-    runs = [_pipeline(m, size, threads, pose, spinning) for m in models]
+    runs = [_pipeline(m, size, threads, pose, spinning, parallel) for m in models]
     stages: list[dict[str, list[float]]] = [{"reproject": [], "restore": [], "total": []} for _ in models]
     for _ in range(repeats):
         for (pipe, rgb, depth), times in zip(runs, stages, strict=True):
@@ -84,6 +85,7 @@ def run(
             "pose": pose,
             "threads": threads,
             "spinning": spinning,
+            "parallel": parallel,
             "stages": {
                 name: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90))}
                 for name, v in times.items()
@@ -103,7 +105,8 @@ def _print(result: dict[str, Any]) -> None:
     print(
         f"{result['model']} ({result['preset']}, {result['precision']}) at {result['size']}x{result['size']}, "
         f"pose '{result['pose']}', {result['threads']} ORT threads"
-        f"{' (spinning)' if result['spinning'] else ''}, {result['provider']}:"
+        f"{' (spinning)' if result['spinning'] else ''}{'' if result.get('parallel', True) else ', serial'}, "
+        f"{result['provider']}:"
     )
     for name, t in result["stages"].items():
         print(f"  {name:>9}: median {t['median_ms']:6.1f} ms   p90 {t['p90_ms']:6.1f} ms")
@@ -123,6 +126,12 @@ def main(argv: Sequence[str]) -> int:
         action="store_true",
         help="ORT's worker threads busy-wait when idle (its default; Restorer(spinning=True)) instead of sleeping",
     )
+    parser.add_argument(
+        "--serial",
+        action="store_true",
+        help="run every stage on the calling thread (RestorePipeline(parallel=False)) instead of overlapping the "
+        "independent ones on a second thread",
+    )
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
     check_output_file(args.json, "--json")  # before the run: a read-only or full disk is found now
@@ -131,13 +140,13 @@ def main(argv: Sequence[str]) -> int:
     for path, flag in ((args.onnx, "--onnx"), (args.compare, "--compare")):
         if path is not None and not path.is_file():
             raise R2CError(f"{flag} {path} is not a file; give an .onnx model (r2c export onnx writes one).")
-    spin = args.spinning
+    spin, par = args.spinning, not args.serial
     if args.onnx is not None:
-        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, args.compare, spin)
+        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, args.compare, spin, par)
     else:
         with tempfile.TemporaryDirectory() as tmp:
             model = _model(args.preset, Path(tmp))
-            result = run(model, args.size, args.repeats, args.threads, args.pose, args.compare, spin)
+            result = run(model, args.size, args.repeats, args.threads, args.pose, args.compare, spin, par)
     _print(result)
     if "compare" in result:
         _print(result["compare"])
