@@ -342,3 +342,23 @@ def test_estimate_pose_cache_is_safe_across_threads(monkeypatch: pytest.MonkeyPa
         t.join()
     assert not errors, repr(errors[0])
     assert len(pose._ESTIMATORS) <= 4
+
+
+@pytest.mark.parametrize("size", [(1, 1), (1, 9), (9, 1), (37, 53)])
+def test_restorer_conversions_give_the_plain_numpy_values(size: tuple[int, int]) -> None:
+    # The uint8 <-> float planes conversions go through OpenCV's split / merge for speed; their values must be
+    # those of the plain transposes, for any size and for views that are not contiguous.
+    from r2c.runtime.restorer import _to_planes
+
+    h, w = size
+    rng = np.random.default_rng(5)
+    images = rng.integers(0, 256, (2, h, 2 * w, 3), dtype=np.uint8)[:, :, ::2]  # every other column: a view
+    want = images.transpose(0, 3, 1, 2).astype(np.float32) * np.float32(2 / 255) + np.float32(-1)
+    np.testing.assert_array_equal(_to_planes(images, 2 / 255, -1.0), want)
+    restorer = Restorer(ROOT / "export" / "r2c-fast-libero.onnx", threads=1)
+    y = (rng.random((2, 3, h, w)) * 1.3 - 0.15).astype(np.float32)
+    y[0, 0, 0, 0] = 127.5 / 255  # a tie: rounds up, as floor(x + 0.5)
+    expected = np.floor(np.clip(y * np.float32(255) + np.float32(0.5), 0, 255)).transpose(0, 2, 3, 1)
+    got = restorer._to_uint8(y.copy(), h, w)
+    assert got.dtype == np.uint8 and got.flags.c_contiguous and got.shape == (2, h, w, 3)
+    np.testing.assert_array_equal(got, expected.astype(np.uint8))
