@@ -531,3 +531,18 @@ def test_bilinear_never_mixes_two_surfaces_and_keeps_identity_exact() -> None:
 def test_unknown_interpolation_is_one_clear_error() -> None:
     with pytest.raises(R2CError, match="interpolation takes one of nearest, bilinear"):
         reproject(**GOOD, interpolation="cubic")
+
+
+def test_parallel_rerender_works_in_a_forked_child() -> None:
+    # The worker thread does not survive a fork; a child must start its own instead of waiting on the parent's.
+    import multiprocessing
+
+    from r2c.benchmarks.reproject import POSES, synthetic_scene
+
+    rgb, depth, k = synthetic_scene(48, 64, seed=1)
+    opts = {"visibility_check": True, "interpolation": "bilinear", "parallel": True}
+    here = reproject(rgb, depth, k, k, POSES["shift"], (48, 64), **opts)  # starts the parent's worker thread
+    with multiprocessing.get_context("fork").Pool(1) as pool:
+        there = pool.apply_async(reproject, (rgb, depth, k, k, POSES["shift"], (48, 64)), opts).get(timeout=60)
+    np.testing.assert_array_equal(there.image, here.image)
+    np.testing.assert_array_equal(there.valid, here.valid)

@@ -10,6 +10,7 @@ inputs.
 
 from __future__ import annotations
 
+import os
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -28,3 +29,13 @@ def run_beside[T](fn: Callable[..., T], /, *args: Any, **kwargs: Any) -> Future[
             _POOL = ThreadPoolExecutor(max_workers=1, thread_name_prefix="r2c-beside")
         pool = _POOL
     return pool.submit(fn, *args, **kwargs)
+
+
+def _forget_pool_after_fork() -> None:
+    # A forked child (multiprocessing workers, a DataLoader) inherits the pool object but not its thread, so work
+    # handed to it would wait forever: the child starts its own pool on first use.
+    global _POOL, _LOCK
+    _POOL, _LOCK = None, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_pool_after_fork)
