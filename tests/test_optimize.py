@@ -236,6 +236,10 @@ def test_bench_pipeline_compares_two_models_in_one_run(ref_model: Path, optimize
     assert all(r > 0 for r in result["ratio"].values())
     assert main(["bench", "pipeline", "--onnx", str(ref_model), "--serial", *flags]) == 0
     assert json.loads(out.read_text())["parallel"] is False
+    assert main(["bench", "pipeline", "--onnx", str(ref_model), "--compare-serial", *flags]) == 0
+    both = json.loads(out.read_text())
+    assert both["compare"]["model"] == both["model"]
+    assert (both["parallel"], both["compare"]["parallel"]) == (True, False)
 
 
 def test_bench_pipeline_refuses_a_missing_model(ref_model: Path, tmp_path: Path, capsys) -> None:

@@ -5,10 +5,12 @@ training view with ``RestorePipeline.step``; the stage latencies come from the s
 Target for the lightweight preset (r2c-fast): re-render + restore at 224x224 under 30 ms median on a 2-core CPU.
 
     r2c bench pipeline [--onnx FILE | --preset r2c-fast] [--compare FILE] [--size 224] [--repeats 50]
-                       [--threads 2] [--spinning] [--serial] [--json FILE]
+                       [--threads 2] [--spinning] [--serial | --compare-serial] [--json FILE]
 
 ``--compare FILE`` times a second model in the same run, its steps interleaved with the first's, and prints the
 ratio of the medians: on a loaded machine only such a same-run ratio compares two models fairly.
+``--compare-serial`` times the compared model (the same one when ``--compare`` is not given) with every stage on
+the calling thread, so the ratio is what running the independent stages beside each other gains.
 """
 
 from __future__ import annotations
@@ -63,11 +65,14 @@ def run(
     compare: Path | None = None,
     spinning: bool = False,
     parallel: bool = True,
+    compare_parallel: bool | None = None,
 ) -> dict[str, Any]:
     """Median and p90 stage latencies (ms) of ``repeats`` pipeline steps; with ``compare``, the same for that
-    model, its steps interleaved with ``onnx``'s, under ``"compare"`` (with ``"ratio"``: compare / onnx medians)."""
+    model, its steps interleaved with ``onnx``'s, under ``"compare"`` (with ``"ratio"``: compare / onnx medians).
+    ``compare_parallel``: the compared pipeline's ``parallel`` (None = ``parallel``)."""
     models = [onnx] if compare is None else [onnx, compare]
-    runs = [_pipeline(m, size, threads, pose, spinning, parallel) for m in models]
+    modes = [parallel, parallel if compare_parallel is None else compare_parallel]
+    runs = [_pipeline(m, size, threads, pose, spinning, p) for m, p in zip(models, modes, strict=False)]
     stages: list[dict[str, list[float]]] = [{"reproject": [], "restore": [], "total": []} for _ in models]
     for _ in range(repeats):
         for (pipe, rgb, depth), times in zip(runs, stages, strict=True):
@@ -85,7 +90,7 @@ def run(
             "pose": pose,
             "threads": threads,
             "spinning": spinning,
-            "parallel": parallel,
+            "parallel": bool(pipe.parallel),
             "stages": {
                 name: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90))}
                 for name, v in times.items()
@@ -126,11 +131,17 @@ def main(argv: Sequence[str]) -> int:
         action="store_true",
         help="ORT's worker threads busy-wait when idle (its default; Restorer(spinning=True)) instead of sleeping",
     )
-    parser.add_argument(
+    serial = parser.add_mutually_exclusive_group()
+    serial.add_argument(
         "--serial",
         action="store_true",
         help="run every stage on the calling thread (RestorePipeline(parallel=False)) instead of overlapping the "
         "independent ones on a second thread",
+    )
+    serial.add_argument(
+        "--compare-serial",
+        action="store_true",
+        help="time the --compare model (default: the same model) with every stage on the calling thread",
     )
     parser.add_argument("--json", help="also write the figures to this JSON file")
     args = parser.parse_args(list(argv))
@@ -141,12 +152,15 @@ def main(argv: Sequence[str]) -> int:
         if path is not None and not path.is_file():
             raise R2CError(f"{flag} {path} is not a file; give an .onnx model (r2c export onnx writes one).")
     spin, par = args.spinning, not args.serial
+    other = False if args.compare_serial else None
     if args.onnx is not None:
-        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, args.compare, spin, par)
+        compare = args.compare or (args.onnx if args.compare_serial else None)
+        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, compare, spin, par, other)
     else:
         with tempfile.TemporaryDirectory() as tmp:
             model = _model(args.preset, Path(tmp))
-            result = run(model, args.size, args.repeats, args.threads, args.pose, args.compare, spin, par)
+            compare = args.compare or (model if args.compare_serial else None)
+            result = run(model, args.size, args.repeats, args.threads, args.pose, compare, spin, par, other)
     _print(result)
     if "compare" in result:
         _print(result["compare"])
