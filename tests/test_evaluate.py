@@ -271,7 +271,9 @@ def test_ref_fill_on_the_bundled_set_beats_telea_on_large_shifts(tmp_path: Path)
     assert float(rows["ref-fill"]["psnr"]) > float(rows["telea"]["psnr"])
 
 
-SHIPPED = ["r2c-fast-libero", "r2c-fast-mask-libero", "r2c-fast-ref-libero", "r2c-fast4-ref-libero"]
+SHIPPED = [
+    "r2c-fast-libero", "r2c-fast-mask-libero", "r2c-fast-ref-libero", "r2c-fast4-ref-libero", "r2c-fast4s-ref-libero"
+]  # fmt: skip
 
 
 @pytest.mark.parametrize("name", SHIPPED)

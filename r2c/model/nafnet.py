@@ -184,7 +184,7 @@ INPUT_SETS: tuple[tuple[str, ...], ...] = (("image",), ("image", "valid"), ("ima
 #   18.7 ms on one thread of the 2-core CPU), for the 15 ms pipeline target.
 # - r2c-fast4s-ref: r2c-fast4-ref slimmed where ONNX Runtime spends its time rather than its arithmetic: a 1x1
 #   ``intro`` on the unshuffled patches, one block per encoder level and one middle block ((1,1,1)/1/(1,1,1),
-#   0.6 M); 0.77x r2c-fast4-ref's rewritten graph at 224x224 (6.8 against 8.8 ms, 2 threads, interleaved). Warm
+#   0.65 M); 0.77x r2c-fast4-ref's rewritten graph at 224x224 (6.8 against 8.8 ms, 2 threads, interleaved). Warm
 #   starts from a trained r2c-fast4-ref (:func:`slim_state`).
 PRESETS: dict[str, NAFNetConfig] = {
     "sidd-w32": NAFNetConfig(32, (2, 2, 4, 8), 12, (2, 2, 2, 2)),
