@@ -229,7 +229,7 @@ class RestorePipeline:
             0 = always the model's output.
         parallel: run the stages of a step that do not depend on each other on a second thread
             (:mod:`r2c.runtime.beside`): the visibility check beside the sub-pixel colour, the reference's
-            shading correction beside its agreement gate. ~2 ms less per step at 224x224 when a second core is
+            shading correction beside its agreement gate. 1-2 ms less per step at 224x224 when a second core is
             free; the same outputs. False = everything on the calling thread.
 
     The re-render's valid mask is passed to every model that takes one.
