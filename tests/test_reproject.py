@@ -409,21 +409,27 @@ def test_visibility_check_drops_what_an_unseen_surface_hides() -> None:
 
 
 def test_parallel_rerender_is_the_serial_one() -> None:
-    # The visibility check on a worker thread beside the sub-pixel colour (RestorePipeline's default) must give
-    # the bytes of the two run one after the other, hidden pixels included (resampled, then dropped).
+    # The visibility check on a worker thread beside the sub-pixel colour (RestorePipeline's default), and the
+    # serial path, must both give the definition's bytes: drop the hidden pixels, then resample the rest.
     from pathlib import Path
 
     from r2c.evaluation.shiftset import ShiftSet
+    from r2c.runtime.resample import resample_colours
 
     shifts = ShiftSet(Path(__file__).resolve().parents[1] / "datasets" / "examples" / "shifts-mini", family="shift")
     hidden = 0
     for item in shifts:
         args = (item.shifted_rgb, item.depth, item.K_src, item.K_dst, item.T_dst_src, item.nominal_rgb.shape[:2])
+        want = reproject(*args, visibility_check=True)  # nearest colours, hidden pixels dropped
+        image = want.image.copy()
+        resample_colours(image, want.valid, want.depth, item.shifted_rgb, item.depth, item.K_src, item.K_dst,
+                         item.T_dst_src, 0.03)  # fmt: skip
         opts = {"visibility_check": True, "interpolation": "bilinear"}
-        serial, parallel = reproject(*args, **opts), reproject(*args, **opts, parallel=True)
-        for name in ("image", "valid", "depth", "filled"):
-            np.testing.assert_array_equal(getattr(parallel, name), getattr(serial, name), err_msg=f"{item.item} {name}")
-        hidden += int((reproject(*args, interpolation="bilinear").valid & ~serial.valid).sum())
+        for got in (reproject(*args, **opts), reproject(*args, **opts, parallel=True)):
+            np.testing.assert_array_equal(got.image, image, err_msg=item.item)
+            for name in ("valid", "depth", "filled"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=f"{item.item} {name}")
+        hidden += int((reproject(*args).valid & ~want.valid).sum())
     assert hidden > 1000
 
 

@@ -151,16 +151,17 @@ def main(argv: Sequence[str]) -> int:
     for path, flag in ((args.onnx, "--onnx"), (args.compare, "--compare")):
         if path is not None and not path.is_file():
             raise R2CError(f"{flag} {path} is not a file; give an .onnx model (r2c export onnx writes one).")
-    spin, par = args.spinning, not args.serial
-    other = False if args.compare_serial else None
+    def timed(model: Path) -> dict[str, Any]:
+        compare = args.compare or (model if args.compare_serial else None)
+        other = False if args.compare_serial else None
+        return run(model, args.size, args.repeats, args.threads, args.pose, compare, args.spinning, not args.serial,
+                   other)  # fmt: skip
+
     if args.onnx is not None:
-        compare = args.compare or (args.onnx if args.compare_serial else None)
-        result = run(args.onnx, args.size, args.repeats, args.threads, args.pose, compare, spin, par, other)
+        result = timed(args.onnx)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            model = _model(args.preset, Path(tmp))
-            compare = args.compare or (model if args.compare_serial else None)
-            result = run(model, args.size, args.repeats, args.threads, args.pose, compare, spin, par, other)
+            result = timed(_model(args.preset, Path(tmp)))
     _print(result)
     if "compare" in result:
         _print(result["compare"])

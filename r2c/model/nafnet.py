@@ -412,8 +412,6 @@ def slim_state(net: NAFNet, state_dict: Mapping[str, torch.Tensor]) -> dict[str,
     to accept or refuse).
     """
     own = net.state_dict()
-    if set(state_dict) == set(own) and all(state_dict[k].shape == own[k].shape for k in own):
-        return dict(state_dict)
     blocks = ("encoders.", "decoders.", "middle_blks.")
     slimmed = {name: value for name, value in state_dict.items() if name in own or not name.startswith(blocks)}
     intro = slimmed.get("intro.weight")

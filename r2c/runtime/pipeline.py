@@ -330,17 +330,17 @@ class RestorePipeline:
         t1 = time.perf_counter()
         reference, agreement, shaded = None, None, None
         if "reference" in self.restorer.inputs:
-            shading = None
+            pending = None
             if self.parallel and self.reference is not None and self.shading is not None:
                 # What the model gets if the gate keeps the reference, computed while the gate decides.
-                shading = run_beside(correct_shading, rendered.image, rendered.valid, self.reference, self.shading)
+                pending = run_beside(correct_shading, rendered.image, rendered.valid, self.reference, self.shading)
             reference, agreement = usable_reference(
                 rendered.image, rendered.valid, self.reference, self.reference_min_agreement
             )
-            shaded = None if shading is None else shading.result()
+            shaded = None if pending is None else pending.result()
         restored, fallback = restore_rendered(
             self.restorer, rendered.image, rendered.valid, reference, fallback=self.fallback, shading=self.shading,
-            keep_valid_below=self.keep_valid_below, shaded=shaded if reference is not None else None,
+            keep_valid_below=self.keep_valid_below, shaded=shaded,
         )
         t2 = time.perf_counter()
         latency = {"reproject": (t1 - tc) * 1e3, "restore": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3}

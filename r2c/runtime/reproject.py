@@ -481,20 +481,20 @@ def reproject(
     _, depth_out = cv2.threshold(z, float(np.finfo(np.float32).max), 0.0, cv2.THRESH_TOZERO_INV)
     image = _colour(rgb, ws, pad)
     bilinear = interpolation == "bilinear"
-    if visibility_check and bilinear and parallel:
-        # The check only reads depth and validity, the sub-pixel colour only writes colours, pixel by pixel: the
-        # hidden pixels are resampled too and then dropped, which leaves exactly the serial result.
+    # The check only reads depth and validity, the sub-pixel colour only writes colours, pixel by pixel: colouring
+    # first and then dropping the hidden pixels gives what dropping first would, and lets the two overlap.
+    check, hidden = None, None
+    if visibility_check and parallel and bilinear:
         check = run_beside(unseen_occlusion, depth, k_src, depth_out, valid, k_dst, pose, tolerance=depth_tolerance)
-        resample_colours(image, valid, depth_out, rgb, depth, k_src, k_dst, pose, depth_tolerance)
-        bilinear = False
-        hidden = check.result()
     elif visibility_check:
         hidden = unseen_occlusion(depth, k_src, depth_out, valid, k_dst, pose, tolerance=depth_tolerance)
-    if visibility_check:
+    if bilinear:
+        resample_colours(image, valid, depth_out, rgb, depth, k_src, k_dst, pose, depth_tolerance)
+    if check is not None:
+        hidden = check.result()
+    if hidden is not None:
         valid &= ~hidden
         image[hidden] = 0
         depth_out[hidden] = 0.0
         filled = filled & ~hidden
-    if bilinear:
-        resample_colours(image, valid, depth_out, rgb, depth, k_src, k_dst, pose, depth_tolerance)
     return Reprojection(image=image, valid=valid, depth=depth_out, filled=filled)

@@ -324,7 +324,7 @@ class Restorer:
 
 def _to_planes(images: np.ndarray, scale: float, low: float) -> np.ndarray:
     """uint8 (N, H, W, 3) -> float32 (N, 3, H, W) ``image * scale + low``. The channels split with OpenCV and then
-    scaled plane by plane: 2-3x faster than scaling the transposed view, same values."""
+    scaled plane by plane: 1.5-2.5x faster than scaling the transposed view, same values."""
     n, h, w, _ = images.shape
     out = np.empty((n, 3, h, w), np.float32)
     for i in range(n):

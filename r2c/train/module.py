@@ -26,6 +26,7 @@ from r2c.errors import R2CError
 from r2c.losses import R2CLoss, resolve_vgg16_weights
 from r2c.model import (
     DEFAULT_PRESET,
+    NAFNet,
     NAFNetConfig,
     build_nafnet,
     deepen_state,
@@ -37,6 +38,11 @@ from r2c.model import (
 from r2c.train.init_weights import read_weights
 
 VAL_METRICS_FILE = "val_metrics.json"
+
+
+def _load_warm_start(net: NAFNet, state: dict[str, torch.Tensor]) -> None:
+    """Load ``state`` into ``net``, deepened or slimmed to its layout first (R2CError when it cannot fit)."""
+    load_image_weights(net, slim_state(net, deepen_state(net, state)))
 VAL_GRID_FILE = "val_grid.png"
 
 
@@ -127,7 +133,7 @@ class R2CModule(L.LightningModule):
         if self.hparams.get("init_weights"):
             self._init_state = read_weights(self.hparams.init_weights)  # kept for setup(): read the file once
             probe = build_nafnet(self.net.config)
-            load_image_weights(probe, slim_state(probe, deepen_state(probe, self._init_state)))
+            _load_warm_start(probe, self._init_state)
 
     def build_criterion(self) -> R2CLoss:
         hp = self.hparams
@@ -140,7 +146,7 @@ class R2CModule(L.LightningModule):
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.hparams.get("init_weights"):
             state = self._init_state if self._init_state is not None else read_weights(self.hparams.init_weights)
-            load_image_weights(self.net, slim_state(self.net, deepen_state(self.net, state)))
+            _load_warm_start(self.net, state)
             self._init_state = None
         if stage == "fit" and self.criterion is None:
             self.criterion = self.build_criterion()
