@@ -5,6 +5,7 @@ cannot decide (a featureless plane, a flipped pose), bad input, and the ``r2c po
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -15,12 +16,14 @@ from r2c.cli import main
 from r2c.errors import R2CError
 from r2c.runtime import PoseEstimator, estimate_pose, pose_error
 from r2c.runtime.registration import (
+    Agreement,
     RegistrationConfig,
     _kabsch,
     _Tree,
     _VoxelHash,
     agreement,
     backproject,
+    clear_match,
     make_cloud,
     nearest_features,
     ransac,
@@ -412,3 +415,41 @@ def test_polish_removes_a_slide_and_keeps_a_right_pose(scene_estimator: PoseEsti
     # At the right pose the polish finds nothing better: the pose stays as it was.
     T_same, record = scene_estimator.polish(rgb, depth, K, T_true)
     assert not record["kept"] and np.array_equal(T_same, T_true)
+
+
+def test_a_clear_match_passes_with_little_agreement() -> None:
+    """Main thresholds no view can reach stand in for a far move (little of the training view agrees): the
+    right pose, on which every start ends with no rival elsewhere, is accepted as a clear match; asking for more
+    starts than there are refuses the same view."""
+    refs = [render(T_NOM), render(T_NOM, MOVED)]
+    T_mov = look_at([0.75, 0.45, 0.85])
+    rgb, depth = render(T_mov)
+    strict = RegistrationConfig(min_share=0.95)
+
+    def estimate(config: RegistrationConfig):
+        est = PoseEstimator([r[0] for r in refs], K, reference_depths=[r[1] for r in refs], registration=config)
+        return est.estimate(rgb, depth, K)
+
+    clear = estimate(strict)
+    rot, trans = pose_error(clear.T_dst_src, T_NOM @ np.linalg.inv(T_mov))
+    assert clear.ok and "a clear match" in clear.reason, clear.reason
+    assert rot < 0.3 and trans < 0.005
+    assert clear.confidence == 0.5 and clear.details["support"] >= 2 and clear.details["rival"] <= 0.25
+    unsupported = estimate(replace(strict, clear_min_support=99))
+    assert not unsupported.ok and unsupported.reason.startswith("refused"), unsupported.reason
+
+
+@pytest.mark.parametrize(
+    ("share", "corr", "rival", "support", "clear"),
+    [
+        (0.06, 0.5, 0.0, 2, True),
+        (0.04, 0.9, 0.0, 5, False),  # too little agreeing
+        (0.3, 0.4, 0.0, 5, False),  # colour does not correlate
+        (0.3, 0.9, 0.5, 5, False),  # a pose elsewhere explains the view half as well
+        (0.3, 0.9, 0.0, 1, False),  # only one other start ended there
+    ],
+)
+def test_clear_match_needs_agreement_no_rival_and_support(
+    share: float, corr: float, rival: float, support: int, clear: bool
+) -> None:
+    assert clear_match(Agreement(share, share, corr, 0), rival, support, RegistrationConfig()) is clear

@@ -196,7 +196,7 @@ def run(
             "first_inliers": est.details.get("first_inliers"),
             "reachable": any(_within(pose_error(T, item.T_dst_src)) for T, _ in est.details.get("refined", [])),
         }
-        for name in ("share", "depth_share", "correlation", "consistency", "constraint", "origin", "rival"):
+        for name in ("share", "depth_share", "correlation", "consistency", "constraint", "origin", "rival", "support"):
             if name in est.details:
                 row[name] = est.details[name]
         if "appearance" in est.details:

@@ -78,6 +78,15 @@ class RegistrationConfig:
     consistency_deg: float = 2.25
     consistency_m: float = 0.045
     min_constraint: float = 1e-4
+    # A clear match passes with less agreement: from far, the moved camera sees little of the training view (a
+    # quarter of it at 0.9 m) and under other light, so a right pose can agree on only 5-9 % of it. Clear means
+    # at least ``clear_min_support`` other starts (RANSAC seeds, appearance poses) end within 2 deg / 2 cm of the
+    # pick and no pose farther away scores above ``clear_max_rival`` of it. On the development views the three
+    # right poses refused for < 10 % had no rival at all; the wrong picks had rivals at 0.70-0.86.
+    clear_min_share: float = 0.05
+    clear_min_correlation: float = 0.45
+    clear_max_rival: float = 0.25
+    clear_min_support: int = 2
 
 
 # ------------------------------------------------------------------------------------------------- geometry
@@ -660,6 +669,18 @@ def agreement_confidence(a: Agreement, consistent: bool, config: RegistrationCon
     return float(np.clip(0.5 * min(g, p, 1.0) * (1.0 if consistent else 0.5), 0.0, 0.499))
 
 
+def clear_match(a: Agreement, rival: float, support: int, config: RegistrationConfig) -> bool:
+    """Whether a pick that agrees too little for the main thresholds is still a clear match: at least
+    ``config.clear_min_share`` agreeing and ``clear_min_correlation``, with ``support`` other starts ending on it
+    and the best pose elsewhere scoring at most ``clear_max_rival`` of it (``rival``, a ratio in [0, 1])."""
+    return (
+        a.share >= config.clear_min_share
+        and a.correlation >= config.clear_min_correlation
+        and rival <= config.clear_max_rival
+        and support >= config.clear_min_support
+    )
+
+
 class GeometricRegistrar:
     """The geometric path against fixed references: their clouds, features and depth targets are built once.
 
@@ -733,6 +754,7 @@ class GeometricRegistrar:
         t2 = time.perf_counter()
         fine_p, fine_n = self._fine_source(depth, K_src)
         refined: list[tuple[np.ndarray, float, Agreement, np.ndarray, str]] = []
+        landed: list[np.ndarray] = []  # where each start ended after ICP (one per hypothesis)
         for T, origin in hyps:
             if origin == "appearance":
                 # As proposed too: where the depth barely constrains a direction (a table seen steeply), ICP can
@@ -744,6 +766,7 @@ class GeometricRegistrar:
             T, H = icp_depth(fine_p, fine_n, self.targets, T, cfg, static_only=True)
             ag = agreement(rgb, depth, K_src, T, self.references, self.depths, self.K_dst, cfg)
             refined.append((T, ag.score, ag, H, origin))
+            landed.append(T)
         t3 = time.perf_counter()
         details.update(
             source_points=len(src.points),
@@ -768,6 +791,8 @@ class GeometricRegistrar:
         # view about equally well (a symmetric workspace) is an ambiguity no threshold on the best resolves.
         rivals = [r[1] for r in refined if poses_apart(r[0], T, 2.0, 0.02)]
         rival = max(rivals) / best_score if rivals and best_score > 0 else 0.0
+        # Other starts that ended on the pick (not counting the pick's own, when ICP made it).
+        support = sum(not poses_apart(L, T, 2.0, 0.02) for L in landed) - any(L is T for L in landed)
         spread = 0.0
         for target in self.targets:  # each reference alone must agree: a wrong minimum rarely fits both
             if len(self.targets) < 2:
@@ -780,11 +805,15 @@ class GeometricRegistrar:
         t4 = time.perf_counter()
         details.update(share=ag.share, depth_share=ag.depth_share, correlation=ag.correlation,
                        reference=ag.reference, consistency=spread, constraint=pinned, origin=origin, rival=rival,
+                       support=support,
                        ms={"features": (t1 - t0) * 1e3, "global": (t2 - t1) * 1e3, "refine": (t3 - t2) * 1e3,
                            "check": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3})  # fmt: skip
         degenerate = pinned < cfg.min_constraint
         conf = agreement_confidence(ag, consistent, cfg) if not degenerate else 0.0
         ok = conf >= 0.5
+        clear = not ok and not degenerate and consistent and clear_match(ag, rival, support, cfg)
+        if clear:
+            conf, ok = 0.5, True
         text = summary(details)
         if degenerate:
             reason = (f"refused: the depth does not pin the pose (weakest direction {pinned:.4f} of the strongest, "
@@ -793,6 +822,9 @@ class GeometricRegistrar:
             allowed = f"{cfg.consistency_deg:g} deg / {cfg.consistency_m * 1e3:g} mm"
             reason = f"refused: {text}, but the references alone pull the pose {spread:.1f}x {allowed} apart."
 
+        elif clear:
+            reason = (f"accepted ({origin}, a clear match): {text}; {support} other starts ended on it and no pose "
+                      f"elsewhere scores above {rival:.0%} of it, confidence {conf:.2f}.")  # fmt: skip
         elif ok:
             reason = f"accepted ({origin}): {text}, confidence {conf:.2f}."
         else:
