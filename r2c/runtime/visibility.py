@@ -73,28 +73,17 @@ def unseen_occlusion(
     observed[observed <= 0] = np.inf
     hidden = np.zeros((h, w), bool)
     limit = np.float32(1.0 + tolerance)
-    # Buffers reused across the fractions (the same float32 operations in the same order as the plain
-    # expressions: the same values, ~20 % less time).
-    qz, inv, mu, mv = (np.empty((h, w), np.float32) for _ in range(4))
-    flag, front = np.empty((h, w), bool), np.empty((h, w), bool)
     for s in fractions:
         s = np.float32(s)
-        np.multiply(pz, s, out=qz)
-        qz += b[2]
-        with np.errstate(divide="ignore", invalid="ignore"):  # qz = 0 gives inf / NaN: masked by `front`
-            np.divide(np.float32(1.0), qz, out=inv)
-            np.multiply(pu, s, out=mu)
-            mu += b[0]
-            mu *= inv
-            np.multiply(pv, s, out=mv)
-            mv += b[1]
-            mv *= inv
+        qz = s * pz + b[2]
+        with np.errstate(divide="ignore", invalid="ignore"):  # qz = 0 gives inf / NaN: replaced just below
+            inv = np.float32(1.0) / qz
+            mu = (s * pu + b[0]) * inv
+            mv = (s * pv + b[1]) * inv
+        behind = qz <= 1e-3  # behind (or at) the moved camera: out of its view
+        mu[behind] = -8.0
+        mv[behind] = -8.0
         # Nearest-pixel lookup (remap rounds to the nearest integer, as np.rint); out of the image -> +inf.
         surface = cv2.remap(observed, mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=np.inf)
-        surface *= limit
-        np.greater(qz, surface, out=flag)
-        # Behind (or at) the moved camera is out of its view: never hidden, whatever the lookup read.
-        np.greater(qz, np.float32(1e-3), out=front)
-        flag &= front
-        hidden |= flag
+        hidden |= qz > surface * limit
     return hidden & valid_dst
