@@ -821,7 +821,6 @@ class GeometricRegistrar:
         elif not consistent:
             allowed = f"{cfg.consistency_deg:g} deg / {cfg.consistency_m * 1e3:g} mm"
             reason = f"refused: {text}, but the references alone pull the pose {spread:.1f}x {allowed} apart."
-
         elif clear:
             reason = (f"accepted ({origin}, a clear match): {text}; {support} other starts ended on it and no pose "
                       f"elsewhere scores above {rival:.0%} of it, confidence {conf:.2f}.")  # fmt: skip
