@@ -38,12 +38,12 @@ from r2c.model import (
 from r2c.train.init_weights import read_weights
 
 VAL_METRICS_FILE = "val_metrics.json"
+VAL_GRID_FILE = "val_grid.png"
 
 
 def _load_warm_start(net: NAFNet, state: dict[str, torch.Tensor]) -> None:
     """Load ``state`` into ``net``, deepened or slimmed to its layout first (R2CError when it cannot fit)."""
     load_image_weights(net, slim_state(net, deepen_state(net, state)))
-VAL_GRID_FILE = "val_grid.png"
 
 
 class R2CModule(L.LightningModule):
