@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -125,3 +126,27 @@ def test_finished_cells_are_not_run_again_and_other_settings_are_refused(tmp_pat
     (more / "eval_info.json").write_text(json.dumps(_info({0: [True, True], 1: [True, False]})))
     grown = run(_config(views=("raw", "telea"), shifts=(0.5,)), tmp_path, workers=1, quiet=True)
     assert grown["success"]["raw"]["0.5"] == 0.25 and grown["success"]["telea"]["0.5"] == 0.75
+
+
+def test_new_episodes_extend_a_grid_from_a_later_initial_state(tmp_path: Path) -> None:
+    cell = Cell("r2c-ref", 0.5)
+    assert not any(a.startswith("--env.first_state") for a in eval_command(_config(), cell, Path("/tmp/x")))
+    assert "--env.first_state=10" in eval_command(_config(first_state=10), cell, Path("/tmp/x"))
+    # A folder written before the setting existed reads as starting from state 0: it resumes, a later start does not.
+    cfg = _config(views=("raw",), shifts=(0.5,))
+    done = tmp_path / "cells" / "raw@0.5"
+    done.mkdir(parents=True)
+    (done / "eval_info.json").write_text(json.dumps(_info({0: [True, False], 1: [False, False]})))
+    stamp = {k: v for k, v in json.loads(json.dumps(asdict(cfg))).items() if k != "first_state"}
+    (tmp_path / "config.json").write_text(json.dumps(stamp))
+    assert run(cfg, tmp_path, workers=1, quiet=True)["success"]["raw"]["0.5"] == 0.25
+    with pytest.raises(R2CError, match=r"other settings \(first_state\)"):
+        run(_config(views=("raw",), shifts=(0.5,), first_state=10), tmp_path, workers=1, quiet=True)
+
+
+def test_the_env_config_refuses_a_negative_first_state() -> None:
+    from r2c.lerobot.libero_config import R2CLiberoEnvConfig
+
+    assert R2CLiberoEnvConfig(task="libero_object", first_state=10).gym_kwargs["first_state"] == 10
+    with pytest.raises(R2CError, match="first_state must be 0 or more"):
+        R2CLiberoEnvConfig(task="libero_object", first_state=-1)

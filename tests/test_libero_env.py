@@ -215,3 +215,20 @@ def test_pick_place_refuses_bad_input(tmp_path: Path) -> None:
     (tmp_path / "b").mkdir()
     with pytest.raises(R2CError, match="already exists"):
         _validate(parse(["--out", str(tmp_path / "b")]))
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_first_state_moves_every_episode_to_a_later_initial_state() -> None:
+    from lerobot.envs.libero import _get_suite
+
+    from r2c.lerobot.libero_env import ShiftedLiberoEnv
+
+    suite = _get_suite("libero_object")
+    env = ShiftedLiberoEnv(suite, 0, "libero_object", first_state=10, observation_height=64, observation_width=64,
+                           obs_type="pixels_agent_pos")  # fmt: skip
+    try:
+        states = [env.reset(seed=0)[1]["init_state"] for _ in range(2)]
+    finally:
+        env.close()
+    assert states == [10, 11]  # LeRobot's own stride (one sub-env) after the offset

@@ -47,6 +47,8 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
         reference_count: references offered to the reference picker and the pose estimator.
         episode_log: JSONL file that gets one line per finished episode (success, target, objects lifted,
             placed and pushed, failure type); unset, nothing is written.
+        first_state: the initial state of each task's first episode; ``--eval.n_episodes=N`` then runs states
+            ``first_state .. first_state + N - 1``, so a finished evaluation can be extended by new episodes.
     """
 
     shift: float = 0.0
@@ -59,6 +61,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
     references: str | None = None
     reference_count: int = 4
     episode_log: str | None = None
+    first_state: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -74,6 +77,8 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
             raise R2CError(
                 f"unknown --env.camera_family '{self.camera_family}'; choose one of: {', '.join(FAMILIES)}."
             )
+        if self.first_state < 0:
+            raise R2CError(f"--env.first_state must be 0 or more, got {self.first_state}.")
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
@@ -82,7 +87,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
             shift=self.shift, view=self.view, pose=self.pose, camera_family=self.camera_family,
             camera_seed=self.camera_seed, model=self.model,
             fallback_model=self.fallback_model, references=self.references, reference_count=self.reference_count,
-            episode_log=self.episode_log,
+            episode_log=self.episode_log, first_state=self.first_state,
         )  # fmt: skip
         return kwargs
 

@@ -20,7 +20,7 @@ import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,7 @@ class BenchmarkConfig:
     seed: int
     episode_length: int | None = None
     families: tuple[str, ...] = ()
+    first_state: int = 0
 
     @property
     def cameras(self) -> list[str]:
@@ -122,6 +123,8 @@ def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path, episode_
         cmd.append(f"--env.camera_family={cell.camera_family}")
     if config.episode_length is not None:
         cmd.append(f"--env.episode_length={config.episode_length}")
+    if config.first_state:
+        cmd.append(f"--env.first_state={config.first_state}")
     if episode_log is not None:
         cmd.append(f"--env.episode_log={episode_log}")
     return cmd
@@ -266,7 +269,12 @@ def run(config: BenchmarkConfig, out: Path, workers: int = 2, quiet: bool = Fals
         # The grid may grow or shrink (views, shifts, pose sources: each cell is its own folder); what every cell's
         # episodes depend on may not change.
         old, new = json.loads(stamp.read_text()), json.loads(json.dumps(asdict(config)))
-        differ = sorted(k for k in old.keys() | new.keys() if k not in GRID_FIELDS and old.get(k) != new.get(k))
+        # A setting added after a folder was written reads as its default there.
+        defaults = {f.name: f.default for f in fields(BenchmarkConfig) if f.default is not MISSING}
+        differ = sorted(
+            k for k in old.keys() | new.keys()
+            if k not in GRID_FIELDS and old.get(k, defaults.get(k)) != new.get(k, defaults.get(k))
+        )  # fmt: skip
         if differ:
             raise R2CError(
                 f"{out} holds a benchmark with other settings ({', '.join(differ)}); choose a new --out or remove it."
@@ -295,7 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, required=True, help="results folder (an existing one is resumed)")
     parser.add_argument("--suite", default="libero_object")
     parser.add_argument("--task-ids", nargs="+", type=int, default=list(range(10)))
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per task and cell (initial states 0..N-1)")
+    parser.add_argument("--episodes", type=int, default=20,
+                        help="episodes per task and cell (initial states FIRST..FIRST+N-1)")
+    parser.add_argument("--first-state", type=int, default=0,
+                        help="initial state of each task's first episode (FIRST; new episodes for a finished grid)")
     parser.add_argument("--shifts", nargs="+", type=float, default=list(DEFAULT_SHIFTS))
     parser.add_argument("--families", nargs="+", default=[], choices=("orbit", "distance", "yawpitch"),
                         help="LIBERO-Plus camera perturbations to add beside the shifts (drawn from its ranges)")
@@ -314,6 +325,8 @@ def main(argv: Sequence[str]) -> int:
     args = build_parser().parse_args(list(argv))
     if args.episodes < 1 or args.workers < 1:
         raise R2CError("--episodes and --workers must be at least 1.")
+    if args.first_state < 0:
+        raise R2CError("--first-state must be 0 or more.")
     if any(not 0.0 <= s <= 2.0 for s in args.shifts):
         raise R2CError("every --shifts value must be between 0 and 2 metres.")
     policy = args.policy
@@ -324,6 +337,7 @@ def main(argv: Sequence[str]) -> int:
     config = BenchmarkConfig(
         policy, args.suite, tuple(args.task_ids), args.episodes, tuple(args.shifts), tuple(args.views),
         tuple(args.poses), args.size, args.camera_seed, args.seed, args.episode_length, tuple(args.families),
+        args.first_state,
     )  # fmt: skip
     run(config, args.out, workers=args.workers, quiet=args.quiet)
     return 0
