@@ -1,8 +1,8 @@
 # The image-only model continued on demo-frame pairs mixed half and half with posed-view pairs (RestorePipeline's
 # own re-renders of moved-camera views of the training tasks 0-7 in all four suites; docs/build-pairs.md, "Pairs
 # from posed views" and "Run 2c"). The shipped export/r2c-fast-mask-libero.onnx is the 0.2.0 image-only model
-# continued with this recipe twice, each run starting from the previous run's exported weights (~35 min of one core
-# each beside other work):
+# continued with this recipe twice, each run starting from the previous run's exported weights (39 and 24 min of one
+# core, beside a closed-loop benchmark and pose runs):
 #   r2c train recipes/fast-mask-mixed.yaml --model.init_weights=<0.2.0's r2c-fast-mask-libero.onnx> \
 #       --name=fast-mask-mixed
 #   r2c export onnx checkpoints/fast-mask-mixed/last.ckpt --out checkpoints/fast-mask-mixed/fast-mask-mixed-3k.onnx
