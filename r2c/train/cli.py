@@ -3,7 +3,9 @@
 Overrides use LightningCLI's syntax (``--trainer.max_steps=20 --data.root=DIR --model.net=r2c-tiny``). Besides the
 ``trainer``, ``model`` and ``data`` sections a recipe has ``name`` (run name), ``log`` (auto | wandb | csv |
 tensorboard | none), ``wandb_project``, ``threads`` (torch CPU threads), ``seed_everything`` and ``ckpt_path``
-(resume). Every output of a run goes under ``trainer.default_root_dir`` (default ``checkpoints/<name>/``):
+(resume), and optionally ``base`` (a recipe this one continues: only the keys that differ, see
+:mod:`r2c.train.recipe`). Every output of a run goes under ``trainer.default_root_dir`` (default
+``checkpoints/<name>/``):
 
     DIR/last.ckpt, DIR/best.ckpt     Lightning checkpoints (best by val/psnr)
     DIR/val_metrics.json             figures of the latest validation (the final one once the run ends)
@@ -38,6 +40,7 @@ from r2c.data.datamodule import R2CDataModule
 from r2c.errors import R2CError
 from r2c.train.last_checkpoint import AtomicCheckpointIO, SaveLastCheckpoint, check_resumable, save_checkpoint
 from r2c.train.module import VAL_GRID_FILE, VAL_METRICS_FILE, R2CModule
+from r2c.train.recipe import config_args
 
 USAGE = (
     "usage: r2c train RECIPE.yaml [--trainer.KEY=VALUE] [--model.KEY=VALUE] [--data.KEY=VALUE] [--name=NAME]\n"
@@ -187,7 +190,7 @@ def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[s
         with warnings.catch_warnings():
             # We pass argv explicitly on purpose; Lightning warns whenever sys.argv also has arguments.
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            cli = R2CLightningCLI(["--config", str(recipe), *argv[1:]], extra_callbacks)
+            cli = R2CLightningCLI([*config_args(recipe), *argv[1:]], extra_callbacks)
     except ArgumentError as err:
         raise R2CError(_argument_error_sentence(err)) from None
     except MisconfigurationException as err:  # e.g. --trainer.accelerator=gpu on a machine without one
@@ -255,7 +258,7 @@ def main(argv: Sequence[str]) -> int:
     if any(a in ("-h", "--help") for a in argv[1:]):
         try:
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            R2CLightningCLI(["--config", argv[0], "--help"])
+            R2CLightningCLI([*config_args(Path(argv[0])), "--help"])
         except SystemExit as done:
             return int(done.code or 0)
     run(argv)
