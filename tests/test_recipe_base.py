@@ -24,12 +24,14 @@ def test_a_continuation_changes_only_the_keys_it_lists(tmp_path: Path, monkeypat
     shutil.copy(REPO / "recipes" / "smoke.yaml", tmp_path / "smoke.yaml")
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "more.yaml").write_text(
-        "base: ../smoke.yaml\nname: more\ntrainer:\n  max_steps: 7\nmodel:\n  lr: 1.5e-4\n"
+        "base: ../smoke.yaml\nname: more\ntrainer:\n  max_steps: 7\nmodel:\n  lr: 15e-5\n"
     )
     (tmp_path / "last.yaml").write_text("base: sub/more.yaml\ndata:\n  root: [a, b]\n")  # a base of a base
     base = R2CLightningCLI([*config_args(tmp_path / "smoke.yaml"), "--log=none"]).config
-    cfg = R2CLightningCLI([*config_args(tmp_path / "last.yaml"), "--log=none", "--model.lr=2e-4"]).config
+    cfg = R2CLightningCLI([*config_args(tmp_path / "last.yaml"), "--log=none"]).config
     assert cfg.name == "more" and cfg.trainer.max_steps == 7
+    assert cfg.model.lr == pytest.approx(1.5e-4)  # YAML 1.1 reads 15e-5 as text; the recipe parser as a float
+    cfg = R2CLightningCLI([*config_args(tmp_path / "last.yaml"), "--log=none", "--model.lr=2e-4"]).config
     assert cfg.model.lr == 2e-4  # the command line still has the last word
     assert cfg.data.root == ["a", "b"]  # a list replaces the base's whole
     # Everything the continuations did not name is the base's.
@@ -52,6 +54,7 @@ def test_bundled_continuations_resolve_to_their_base() -> None:
     ("files", "message"),
     [
         ({"a.yaml": "base: gone.yaml\n"}, "names the base gone.yaml"),
+        ({"b.yaml": "name: x\n"}, "a.yaml does not exist"),
         ({"a.yaml": "base: b.yaml\n", "b.yaml": "base: a.yaml\n"}, "cycle of bases"),
         ({"a.yaml": "base: [b.yaml, c.yaml]\n"}, "must name one recipe file"),
         ({"a.yaml": "- trainer\n- model\n"}, "must be a mapping of sections"),

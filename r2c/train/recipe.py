@@ -20,7 +20,7 @@ BASE_KEY = "base"
 def config_chain(recipe: Path) -> list[str]:
     """The ``--config`` values for ``recipe``: its bases' paths first (the farthest first), then the recipe itself
     (its path, or its YAML text without ``base`` when it names one). Raises R2CError in one sentence on a missing
-    base, a cycle, or a recipe whose YAML does not parse or is not a mapping of sections."""
+    or unreadable recipe or base, a cycle, or a recipe whose YAML does not parse or is not a mapping of sections."""
     chain: list[str] = []
     seen: list[Path] = []
     path = recipe
@@ -30,8 +30,12 @@ def config_chain(recipe: Path) -> list[str]:
             names = " -> ".join(str(p) for p in [*seen, resolved])
             raise R2CError(f"recipe {recipe} has a cycle of bases ({names}).")
         seen.append(resolved)
+        if not path.is_file():
+            raise R2CError(f"recipe {path} does not exist (the bundled ones are in recipes/).")
         try:
             content = yaml.safe_load(path.read_text())
+        except OSError as err:
+            raise R2CError(f"recipe {path} cannot be read: {err.strerror or err}.") from None
         except yaml.YAMLError as err:
             raise R2CError(f"recipe {path} is not valid YAML: {' '.join(str(err).split())[:200]}") from None
         if content is None:
@@ -46,9 +50,9 @@ def config_chain(recipe: Path) -> list[str]:
         if not isinstance(base, str) or not base:
             raise R2CError(f"recipe {path}: '{BASE_KEY}' must name one recipe file (a path relative to {path.parent}).")
         chain.append(yaml.safe_dump(content, sort_keys=False) if content else "{}")
-        path = path.parent / base
+        parent, path = path, path.parent / base
         if not path.is_file():
-            raise R2CError(f"recipe {seen[-1]} names the base {base}, and {path} does not exist.")
+            raise R2CError(f"recipe {parent} names the base {base}, and {path} does not exist.")
     return chain[::-1]
 
 
