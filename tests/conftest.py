@@ -13,6 +13,12 @@ os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# Lightning gives its loggers a handler on the sys.stderr of its first import. Imported inside a test, that is
+# pytest's capture of the test, closed after it, and every later run in the process logs into a closed file (the
+# one-sentence error checks of tests/test_write_errors.py then read logging tracebacks). Import it here, at the
+# real stderr.
+import lightning.pytorch  # noqa: F401
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = REPO_ROOT / "datasets" / "examples"
 
