@@ -183,9 +183,7 @@ def _argument_error_sentence(err: BaseException) -> str:
 def run(argv: Sequence[str], extra_callbacks: Sequence[Callback] = ()) -> dict[str, Any]:
     """Train from ``argv`` = [RECIPE.yaml, overrides...]; returns ``{"root", "metrics", "best", "last"}``."""
     argv = list(argv)
-    recipe = Path(argv[0])
-    if not recipe.is_file():
-        raise R2CError(f"recipe {recipe} does not exist (the bundled ones are in recipes/).")
+    recipe = Path(argv[0])  # config_args says so in one sentence when it is missing
     try:
         with warnings.catch_warnings():
             # We pass argv explicitly on purpose; Lightning warns whenever sys.argv also has arguments.

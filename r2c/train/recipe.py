@@ -21,6 +21,8 @@ def config_chain(recipe: Path) -> list[str]:
     """The ``--config`` values for ``recipe``: its bases' paths first (the farthest first), then the recipe itself
     (its path, or its YAML text without ``base`` when it names one). Raises R2CError in one sentence on a missing
     or unreadable recipe or base, a cycle, or a recipe whose YAML does not parse or is not a mapping of sections."""
+    if not recipe.is_file():
+        raise R2CError(f"recipe {recipe} does not exist (the bundled ones are in recipes/).")
     chain: list[str] = []
     seen: list[Path] = []
     path = recipe
@@ -30,8 +32,6 @@ def config_chain(recipe: Path) -> list[str]:
             names = " -> ".join(str(p) for p in [*seen, resolved])
             raise R2CError(f"recipe {recipe} has a cycle of bases ({names}).")
         seen.append(resolved)
-        if not path.is_file():
-            raise R2CError(f"recipe {path} does not exist (the bundled ones are in recipes/).")
         try:
             content = yaml.safe_load(path.read_text())
         except OSError as err:
