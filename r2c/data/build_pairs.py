@@ -21,7 +21,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -217,6 +217,37 @@ def _skip_marker(out: Path, shard: str) -> Path:
     return out / SKIP_DIR / f"{shard}.json"
 
 
+def shard_done_handler(
+    out: Path, report: BuildReport, on_error: str, what_skip_leaves_out: str
+) -> Callable[[Any, dict | None, Exception | None], None]:
+    """What :func:`r2c.data.build_runner.run_tasks` calls as each shard ends, for every kind of pair store.
+
+    A built shard is counted in ``report`` and loses a skip marker left by an earlier run (it was repaired). A
+    shard whose episode could not be read (:class:`EpisodeReadError`) stops the build with one sentence under
+    ``on_error="fail"`` (naming ``what_skip_leaves_out``, e.g. "unreadable episodes", for ``--on-error skip``);
+    under ``"skip"`` its reason is written atomically to the store's skip marker, so a later run reports it.
+    """
+
+    def on_done(task: Any, entry: dict | None, err: Exception | None) -> None:
+        marker = _skip_marker(out, task.shard)
+        if err is None:
+            assert entry is not None
+            report.built.append(task.shard)
+            report.frames += entry["count"]
+            report.cpu_seconds += entry["cpu_s"]
+            marker.unlink(missing_ok=True)
+            return
+        assert isinstance(err, EpisodeReadError)
+        if on_error == "fail":
+            raise R2CError(f"{err}; rerun with --on-error skip to leave {what_skip_leaves_out} out.") from err
+        record = {"episode_index": err.episode_index, "file": err.file, "reason": err.reason, "shard": task.shard,
+                  "split": task.split}  # fmt: skip
+        atomic_write_json(marker, record)
+        report.skipped.append(record)
+
+    return on_done
+
+
 def build_pairs(config: BuildConfig) -> BuildReport:
     """Build (or finish) the pair store ``config.out``; see the module docstring for the steps.
 
@@ -305,23 +336,7 @@ def build_pairs(config: BuildConfig) -> BuildReport:
         )
     source.ensure_local([t.source for t in tasks])
 
-    def on_done(task: ShardTask, entry: dict | None, err: Exception | None) -> None:
-        marker = _skip_marker(out, task.shard)
-        if err is None:
-            assert entry is not None
-            report.built.append(task.shard)
-            report.frames += entry["count"]
-            report.cpu_seconds += entry["cpu_s"]
-            marker.unlink(missing_ok=True)
-            return
-        assert isinstance(err, EpisodeReadError)
-        if config.on_error == "fail":
-            raise R2CError(f"{err}; rerun with --on-error skip to leave unreadable episodes out.") from err
-        record = {"episode_index": err.episode_index, "file": err.file, "reason": err.reason, "shard": task.shard,
-                  "split": task.split}
-        atomic_write_json(marker, record)
-        report.skipped.append(record)
-
+    on_done = shard_done_handler(out, report, config.on_error, "unreadable episodes")
     report.startup_seconds, report.work_seconds = run_tasks(tasks, config.workers, config.progress, on_done)
     _finish(out, [e for e in episodes if e not in empty], splits, identity, provenance, config, report)
     report.seconds = time.perf_counter() - started

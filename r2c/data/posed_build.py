@@ -37,9 +37,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from r2c.atomic import atomic_write_json, check_output_folder
+from r2c.atomic import check_output_folder
 from r2c.data import pair_store
-from r2c.data.build_pairs import BuildReport, _check_out, _finish, _skip_marker, shard_name, split_episodes
+from r2c.data.build_pairs import BuildReport, _check_out, _finish, shard_done_handler, shard_name, split_episodes
 from r2c.data.build_runner import pool_context, run_tasks
 from r2c.data.degrade import pair_rng
 from r2c.data.lerobot_source import (
@@ -553,22 +553,7 @@ def build_posed_pairs(config: PosedConfig) -> BuildReport:
         else:
             todo.append(task)
 
-    def on_done(task: Any, entry: dict | None, err: Exception | None) -> None:
-        marker = _skip_marker(out, task.shard)
-        if err is None:
-            assert entry is not None
-            report.built.append(task.shard)
-            report.frames += entry["count"]
-            report.cpu_seconds += entry["cpu_s"]
-            marker.unlink(missing_ok=True)
-            return
-        assert isinstance(err, EpisodeReadError)
-        if config.on_error == "fail":
-            raise R2CError(f"{err}; rerun with --on-error skip to leave such episodes out.") from err
-        record = {"episode_index": err.episode_index, "file": err.file, "reason": err.reason, "shard": task.shard,
-                  "split": task.split}  # fmt: skip
-        atomic_write_json(marker, record)
-        report.skipped.append(record)
+    on_done = shard_done_handler(out, report, config.on_error, "such episodes")
 
     report.startup_seconds, report.work_seconds = run_tasks(todo, config.workers, config.progress, on_done, builder)
     _finish(out, finish_episodes, splits, identity, provenance, config, report)  # type: ignore[arg-type]
