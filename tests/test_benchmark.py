@@ -150,3 +150,28 @@ def test_the_env_config_refuses_a_negative_first_state() -> None:
     assert R2CLiberoEnvConfig(task="libero_object", first_state=10).gym_kwargs["first_state"] == 10
     with pytest.raises(R2CError, match="first_state must be 0 or more"):
         R2CLiberoEnvConfig(task="libero_object", first_state=-1)
+
+
+def test_a_larger_camera_reaches_lerobot_eval_and_is_checked(tmp_path: Path) -> None:
+    from r2c.lerobot.libero_config import R2CLiberoEnvConfig
+    from r2c.libero.benchmark import main
+
+    cell = Cell("r2c-ref", 0.5)
+    assert not any("camera_height" in a for a in eval_command(_config(), cell, Path("/tmp/x")))
+    cmd = eval_command(_config(camera_size=224), cell, Path("/tmp/x"))
+    assert "--env.camera_height=224" in cmd and "--env.camera_width=224" in cmd
+    cfg = R2CLiberoEnvConfig(task="libero_object", camera_height=224, camera_width=224)
+    assert cfg.gym_kwargs["camera_height"] == 224 and cfg.gym_kwargs["camera_width"] == 224
+    assert R2CLiberoEnvConfig(task="libero_object").gym_kwargs["camera_height"] is None
+    for bad in (4, 0, True):
+        with pytest.raises(R2CError, match=r"--env\.camera_width must be a whole number of pixels"):
+            R2CLiberoEnvConfig(task="libero_object", camera_width=bad)  # type: ignore[arg-type]
+    with pytest.raises(R2CError, match="--camera-size must be at least 8"):
+        main(["--policy", "p", "--out", str(tmp_path / "b"), "--camera-size", "4"])
+    # Another camera size is another benchmark: a finished folder refuses it.
+    done = tmp_path / "cells" / "raw@0.5"
+    done.mkdir(parents=True)
+    (done / "eval_info.json").write_text(json.dumps(_info({0: [True, False], 1: [False, False]})))
+    assert run(_config(views=("raw",), shifts=(0.5,)), tmp_path, workers=1, quiet=True)["success"]["raw"]["0.5"] == 0.25
+    with pytest.raises(R2CError, match=r"other settings \(camera_size\)"):
+        run(_config(views=("raw",), shifts=(0.5,), camera_size=224), tmp_path, workers=1, quiet=True)

@@ -232,3 +232,43 @@ def test_first_state_moves_every_episode_to_a_later_initial_state() -> None:
     finally:
         env.close()
     assert states == [10, 11]  # LeRobot's own stride (one sub-env) after the offset
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_a_larger_camera_is_re_rendered_at_its_size_and_resized_for_the_policy() -> None:
+    from lerobot.envs.libero import _get_suite
+
+    from r2c.errors import R2CError
+    from r2c.lerobot.libero_env import ShiftedLiberoEnv
+
+    suite = _get_suite("libero_object")
+    size = {"observation_height": 64, "observation_width": 64, "obs_type": "pixels_agent_pos"}
+    with pytest.raises(R2CError, match="camera_height must be a whole number of pixels"):
+        ShiftedLiberoEnv(suite, 0, "libero_object", view="rerender", camera_height=4, **size)
+    images = {}
+    for camera in (None, 128):
+        env = ShiftedLiberoEnv(suite, 0, "libero_object", shift=0.3, view="rerender", camera_height=camera,
+                               camera_width=camera, **size)  # fmt: skip
+        try:
+            obs, _ = env.reset(seed=0)
+            images[camera] = obs["pixels"]["image"].copy()
+            assert images[camera].shape == (64, 64, 3) and images[camera].dtype == np.uint8
+            # The view transform saw the camera's own resolution, with intrinsics of that size.
+            rgbd = env.last_rgbd
+            assert rgbd.rgb.shape == (camera or 64, camera or 64, 3) and rgbd.depth.shape == rgbd.rgb.shape[:2]
+            assert rgbd.K[0, 2] == pytest.approx(((camera or 64) - 1) / 2)
+        finally:
+            env.close()
+    nominal_env = ShiftedLiberoEnv(suite, 0, "libero_object", **size)
+    try:
+        nominal = nominal_env.reset(seed=0)[0]["pixels"]["image"].astype(np.float64)
+    finally:
+        nominal_env.close()
+    # Re-rendered at 128x128 and averaged down, the holes narrower than a policy pixel are filled in part: fewer
+    # pure-black pixels, and the view as close to the nominal one where both re-renders saw the scene.
+    black = {c: np.all(img == 0, axis=-1) for c, img in images.items()}
+    assert black[128].mean() < black[None].mean()
+    seen = ~black[None] & ~black[128]
+    err = {c: np.abs(img.astype(np.float64) - nominal)[seen].mean() for c, img in images.items()}
+    assert err[128] < 1.5 * err[None] + 1.0

@@ -49,6 +49,9 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
             placed and pushed, failure type); unset, nothing is written.
         first_state: the initial state of each task's first episode; ``--eval.n_episodes=N`` then runs states
             ``first_state .. first_state + N - 1``, so a finished evaluation can be extended by new episodes.
+        camera_height, camera_width: pixels of the agentview camera for the re-render views (unset: the
+            observation's): the moved view is re-rendered, restored and its pose estimated at this size, then
+            resized to the observation size (as a robot's camera frames are for its policy).
     """
 
     shift: float = 0.0
@@ -62,6 +65,8 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
     reference_count: int = 4
     episode_log: str | None = None
     first_state: int = 0
+    camera_height: int | None = None
+    camera_width: int | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -79,6 +84,10 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
             )
         if self.first_state < 0:
             raise R2CError(f"--env.first_state must be 0 or more, got {self.first_state}.")
+        for name in ("camera_height", "camera_width"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 8):
+                raise R2CError(f"--env.{name} must be a whole number of pixels, at least 8, got {value!r}.")
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
@@ -88,6 +97,7 @@ class R2CLiberoEnvConfig(LiberoEnvConfig):
             camera_seed=self.camera_seed, model=self.model,
             fallback_model=self.fallback_model, references=self.references, reference_count=self.reference_count,
             episode_log=self.episode_log, first_state=self.first_state,
+            camera_height=self.camera_height, camera_width=self.camera_width,
         )  # fmt: skip
         return kwargs
 

@@ -75,6 +75,7 @@ class BenchmarkConfig:
     episode_length: int | None = None
     families: tuple[str, ...] = ()
     first_state: int = 0
+    camera_size: int | None = None  # the agentview camera's pixels for the re-render views (None: ``size``)
 
     @property
     def cameras(self) -> list[str]:
@@ -125,6 +126,8 @@ def eval_command(config: BenchmarkConfig, cell: Cell, output_dir: Path, episode_
         cmd.append(f"--env.episode_length={config.episode_length}")
     if config.first_state:
         cmd.append(f"--env.first_state={config.first_state}")
+    if config.camera_size is not None:
+        cmd += [f"--env.camera_height={config.camera_size}", f"--env.camera_width={config.camera_size}"]
     if episode_log is not None:
         cmd.append(f"--env.episode_log={episode_log}")
     return cmd
@@ -313,6 +316,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--views", nargs="+", default=list(VIEWS), choices=VIEWS)
     parser.add_argument("--poses", nargs="+", default=["true"], choices=["true", "estimated"])
     parser.add_argument("--size", type=int, default=128, help="observation height and width (the policy's)")
+    parser.add_argument("--camera-size", type=int, default=None,
+                        help="height and width of the moved camera's view for the re-render views: re-rendered, "
+                        "restored and its pose estimated at this size, then resized to --size (default: --size)")
     parser.add_argument("--camera-seed", type=int, default=0)
     parser.add_argument("--seed", type=int, default=1000, help="lerobot-eval's --seed")
     parser.add_argument("--episode-length", type=int, default=None, help="control steps (default: LeRobot's)")
@@ -329,6 +335,8 @@ def main(argv: Sequence[str]) -> int:
         raise R2CError("--first-state must be 0 or more.")
     if any(not 0.0 <= s <= 2.0 for s in args.shifts):
         raise R2CError("every --shifts value must be between 0 and 2 metres.")
+    if args.camera_size is not None and args.camera_size < 8:
+        raise R2CError(f"--camera-size must be at least 8 pixels, got {args.camera_size}.")
     policy = args.policy
     if Path(policy).exists():
         if not (Path(policy) / "config.json").is_file():
@@ -337,7 +345,7 @@ def main(argv: Sequence[str]) -> int:
     config = BenchmarkConfig(
         policy, args.suite, tuple(args.task_ids), args.episodes, tuple(args.shifts), tuple(args.views),
         tuple(args.poses), args.size, args.camera_seed, args.seed, args.episode_length, tuple(args.families),
-        args.first_state,
+        args.first_state, None if args.camera_size == args.size else args.camera_size,
     )  # fmt: skip
     run(config, args.out, workers=args.workers, quiet=args.quiet)
     return 0
