@@ -16,6 +16,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "etca": ("r2c.benchmarks.etca", "asynchronous-execution benchmark: ETCA against its baselines"),
     "pose": ("r2c.benchmarks.pose", "markerless camera pose against a shift set's ground truth"),
     "depth": ("r2c.benchmarks.depth", "re-render PSNR with clean, noisy and noisy + cleaned depth"),
+    "resolution": ("r2c.benchmarks.resolution", "restore at the policy's size, or at the camera's and resize"),
 }
 
 
