@@ -434,3 +434,33 @@ def test_shifts_command_renders_references(tmp_path: Path) -> None:
     assert [r.shape for r in item.references] == [(48, 48, 3)] * 2 and item.unrelated_reference is None
     assert not np.array_equal(item.references[0], item.nominal_rgb)
     assert not np.array_equal(item.references[0], item.references[1])
+
+
+@pytest.mark.sim
+def test_reference_fixtures_scene_keeps_the_scene_workspace(tmp_path: Path) -> None:
+    from r2c.evaluation.shiftset import ShiftSet
+
+    common = [
+        "--suites", "libero_goal", "--tasks", "8", "--init-states", "41", "--displacements", "0", "0.3",
+        "--positions", "1", "--size", "64", "64", "--arm-steps", "0", "--references", "1",
+        "--reference-states", "3", "--seed", "5", "--quiet",
+    ]  # fmt: skip
+    own, same = tmp_path / "own", tmp_path / "same"
+    for out, extra in ((own, []), (same, ["--reference-fixtures", "scene"])):
+        result = run_r2c("libero", "shifts", "--out", str(out), *common, *extra)
+        assert result.returncode == 0, result.stderr[-2000:]
+    m_own, m_same = (json.loads((p / "manifest.json").read_text()) for p in (own, same))
+    assert "reference_fixtures" not in m_own and m_same["reference_fixtures"] == "scene"
+    ref_own, ref_same = m_own["scenes"][0]["references"][0], m_same["scenes"][0]["references"][0]
+    assert "build_seed" not in ref_own and ref_same["build_seed"] == m_same["scenes"][0]["seed"]
+    assert ref_same["seed"] == ref_own["seed"] and ref_same["init_state"] == ref_own["init_state"] == 3
+    a, b = ShiftSet(own), ShiftSet(same)
+    for x, y in zip(a, b, strict=True):  # the views do not change, only where the references' fixtures stand
+        assert np.array_equal(x.shifted_rgb, y.shifted_rgb) and np.array_equal(x.nominal_rgb, y.nominal_rgb)
+    nominal = a[0].nominal_rgb.astype(int)
+
+    def agree(ref: np.ndarray) -> float:
+        return float(np.mean(np.abs(ref.astype(int) - nominal).max(-1) <= 8))
+
+    # With the scene's fixtures the reference (another initial state, arm at home) shows more of G0 exactly.
+    assert agree(b[0].references[0]) > agree(a[0].references[0])

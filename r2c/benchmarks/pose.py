@@ -93,7 +93,7 @@ def has_reference_depths(shiftset: ShiftSet) -> bool:
 
 def add_reference_depths(root: Path, progress: bool = False) -> int:
     """Render the missing ``reference_<k>_depth.png`` of a shift set with the LIBERO simulator (the ``sim``
-    extra): each reference's scene rebuilt at its recorded initial state and seed, the arm moved along its
+    extra): each reference's scene rebuilt at its recorded initial state and build seed, the arm moved along its
     recorded scripted path, the nominal camera rendered. The simulator does not replay the arm's path bit for
     bit after another scene state (2-4 % of pixels, the arm's, differ from the stored reference), so the RGB of
     the same render is written beside the depth (``reference_<k>_rgbd.png``) and the geometric path uses that
@@ -120,7 +120,8 @@ def add_reference_depths(root: Path, progress: bool = False) -> int:
                     scene_sim.close()
                 scene_sim = LiberoScene(task, h, w)
             for entry in todo:
-                scene_sim.reset(int(entry["init_state"]), seed=int(entry["seed"]))
+                # build_seed: the simulator's build (fixture placement), where the set recorded one apart from seed
+                scene_sim.reset(int(entry["init_state"]), seed=int(entry.get("build_seed", entry["seed"])))
                 _move_arm(scene_sim, int(meta.get("arm_steps", 0)), np.random.default_rng(int(entry["seed"])))
                 view = scene_sim.render_rgbd(AGENTVIEW)
                 stored = cv2.cvtColor(cv2.imread(str(root / "scenes" / scene_id / entry["file"])), cv2.COLOR_BGR2RGB)

@@ -12,6 +12,9 @@ Families of camera moves:
 Per scene the set also holds ``--references`` nominal-view RGB frames of the same task at other initial states
 (with the arm on its own scripted path): the kind of frame a user's training dataset, recorded by the nominal
 camera in the same workspace, holds. Reference-guided restorers and the "ref-fill" baseline of `r2c eval` use them.
+By default each reference rebuilds the simulator with its own seed, and LIBERO then places the jointless fixtures
+up to ~1.5 cm elsewhere than in the scene; ``--reference-fixtures scene`` keeps the scene's placement (a workspace
+whose furniture stays between moments).
 
 The output format is read by :class:`r2c.evaluation.shiftset.ShiftSet` (re-exported here), which needs no simulator.
 """
@@ -194,6 +197,10 @@ class ShiftConfig:
     references: int = 0
     reference_states: tuple[int, ...] = ()
     depth_noise: float = 0.0  # real-sensor depth noise on the shifted views (r2c.data.depth_noise); 0 = off
+    # "own": each reference rebuilds the simulator with its own seed, so LIBERO jitters the jointless fixtures
+    # (cabinets, stoves) up to ~1.5 cm elsewhere than in the scene; "scene": the references keep the scene's
+    # fixtures (its build seed), i.e. other moments of one workspace whose furniture stays, as on a robot.
+    reference_fixtures: str = "own"
 
 
 def noisy_view_depth(
@@ -337,11 +344,14 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
             # After the views, so that adding references leaves every view of the set as it was.
             references = []
             for k, (state, seed) in enumerate(reference_plan(plan, config.references, config.reference_states)):
-                scene.reset(state, seed=seed)
+                build = plan.motion_seed if config.reference_fixtures == "scene" else seed
+                scene.reset(state, seed=build)
                 _move_arm(scene, config.arm_steps, np.random.default_rng(seed))
                 name = f"reference_{k}_rgb.png"
                 atomic_write_bytes(folder / name, encode_png(scene.render_rgb(AGENTVIEW)))
-                references.append({"file": name, "init_state": state, "seed": seed})
+                # build_seed only where it differs from seed, so that sets made without it stay byte-identical
+                extra = {"build_seed": build} if build != seed else {}
+                references.append({"file": name, "init_state": state, "seed": seed, **extra})
             scenes_meta.append(
                 {
                     "id": scene_id,
@@ -372,6 +382,7 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
             "reference_states": list(config.reference_states),
             # Only when on, so that sets made without it stay byte-identical.
             **({"depth_noise": config.depth_noise} if config.depth_noise > 0 else {}),
+            **({"reference_fixtures": config.reference_fixtures} if config.reference_fixtures != "own" else {}),
             "conventions": {
                 "images": "uint8 RGB PNG, rows top to bottom",
                 "depth": "uint16 PNG, z-depth along the optical axis in millimetres, 0 = invalid",
@@ -381,7 +392,8 @@ def make_shift_set(config: ShiftConfig, argv: Sequence[str] = (), quiet: bool = 
                 "T_world_shifted",
                 "displacement": "distance between the shifted and nominal camera centres, metres",
                 "references": "per scene, nominal-camera RGB of the same task at other initial states, arm moved "
-                "along its own scripted path (seed)",
+                "along its own scripted path (seed); the simulator built with build_seed where given (the scene's: "
+                "its fixtures), else with seed",
             },
             "scenes": scenes_meta,
             "items": items_meta,
@@ -441,6 +453,13 @@ def build_parser() -> argparse.ArgumentParser:
         "recorder's default, i.e. what a training dataset shows)",
     )  # fmt: skip
     parser.add_argument(
+        "--reference-fixtures", choices=("own", "scene"), default="own",
+        help="where the references' jointless fixtures (cabinets, stoves) stand: own (default: each reference "
+        "rebuilds the simulator with its own seed, so LIBERO places them up to ~1.5 cm elsewhere than in the scene) "
+        "or scene (the scene's placement: other moments of one workspace whose furniture stays, as on a robot and "
+        "in the r2c_libero env)",
+    )  # fmt: skip
+    parser.add_argument(
         "--depth-noise", type=float, default=0.0, metavar="S",
         help="real RGB-D depth errors at severity S in [0, 1] on the shifted views' depth (r2c.data.depth_noise; "
         "the nominal G0 stays clean; default 0: simulator depth)",
@@ -487,6 +506,7 @@ def _validate(args: argparse.Namespace) -> ShiftConfig:
         references=args.references,
         reference_states=tuple(reference_states),
         depth_noise=float(args.depth_noise),
+        reference_fixtures=args.reference_fixtures,
     )
 
 
