@@ -272,3 +272,38 @@ def test_a_larger_camera_is_re_rendered_at_its_size_and_resized_for_the_policy()
     seen = ~black[None] & ~black[128]
     err = {c: np.abs(img.astype(np.float64) - nominal)[seen].mean() for c, img in images.items()}
     assert err[128] < 1.5 * err[None] + 1.0
+
+
+@pytest.mark.sim
+@pytest.mark.slow
+def test_references_show_the_episodes_own_fixtures_and_leave_its_physics_alone() -> None:
+    from lerobot.envs.libero import _get_suite
+
+    from r2c.lerobot.libero_env import ShiftedLiberoEnv
+
+    suite = _get_suite("libero_goal")  # has jointless fixtures (cabinet, stove, rack) that LIBERO jitters
+    size = {"observation_height": 64, "observation_width": 64, "obs_type": "pixels_agent_pos"}
+    depths, states = [], []
+    for view, pose in (("rerender", "estimated"), ("rerender", "estimated"), ("raw", "true")):
+        env = ShiftedLiberoEnv(suite, 0, "libero_goal", shift=0.1, view=view, pose=pose, **size)
+        try:
+            runs = []
+            for seed in (0, 1):
+                obs, _ = env.reset(seed=seed)
+                for _ in range(3):
+                    obs, *_ = env.step(np.zeros(7, dtype=np.float32))
+                runs.append((env._reference_depths(), env._env.sim.data.qpos.copy()))
+        finally:
+            env.close()
+        depths.append([r[0] for r in runs])
+        states.append([r[1] for r in runs])
+    assert depths[2] == [None, None]  # the raw view needs no references
+    # The same episode gives the same references in a fresh env (they follow its build, not an unseeded one) ...
+    for a, b in zip(depths[0][0], depths[1][0], strict=True):
+        np.testing.assert_array_equal(a, b)
+    # ... and another seed's rebuild moves the fixtures, and the references with them.
+    moved = np.mean(np.abs(depths[0][0][0] - depths[0][1][0]) > 0.003)
+    assert moved > 0.01
+    # Rendering them never steps the episode's simulator: the robot moves exactly as without references.
+    for with_refs, without in zip(states[0], states[2], strict=True):
+        np.testing.assert_array_equal(with_refs, without)

@@ -243,6 +243,9 @@ class ShiftedLiberoEnv(LiberoEnv):
         }
         self._reference_source = references
         self._reference_pool: dict[int, np.ndarray] | None = None
+        self._reference_depth_pool: dict[int, np.ndarray] = {}
+        self._reference_env: Any = None  # a second simulator of the task, for the reference frames only
+        self._reference_layout = b""
         self._condition: Any = None
         self._state_id = 0
         self.T_dst_src = np.eye(4)
@@ -351,7 +354,14 @@ class ShiftedLiberoEnv(LiberoEnv):
 
     # -- references -----------------------------------------------------------------------------------------
     def _references(self) -> list[np.ndarray]:
-        """Upright nominal-camera frames of other moments of this task (never the episode's own state)."""
+        """Upright nominal-camera frames of other moments of this task (never the episode's own state).
+
+        Rendered (unless ``references`` names PNG frames) in a second simulator of the same task whose fixed
+        bodies are moved to where the episode's build put them: LIBERO places the jointless fixtures (cabinets,
+        stoves, racks) up to ~1.5 cm differently at every rebuild, and a workspace's furniture stays between the
+        moments a training dataset shows and the moment the camera was bumped. The episode's own simulator is
+        never stepped for them, so every view of an episode runs the same physics. Call after the episode's reset.
+        """
         if self._reference_source is not None:
             if self._reference_pool is None:
                 from r2c.libero.rollout import load_references
@@ -360,29 +370,54 @@ class ShiftedLiberoEnv(LiberoEnv):
                                          count=max(self.reference_count, 24))  # fmt: skip
                 self._reference_pool = dict(enumerate(frames))
             return list(self._reference_pool.values())[: self.reference_count]
-        if self._reference_pool is None:
-            self._reference_pool = {}
-            self._reference_depth_pool = {}
-            h, w = self.camera_size
-            states = self._init_states if self._init_states is not None else None
-            for state in REFERENCE_STATES:
-                if states is None or state >= len(states):
-                    continue
-                self._env.set_init_state(states[state])
-                for _ in range(self.num_steps_wait):
-                    self._env.step(get_libero_dummy_action())
-                rgb, buffer = self._sim.render(camera_name=AGENTVIEW_CAMERA, height=h, width=w, depth=True)
-                self._reference_pool[state] = np.ascontiguousarray(rgb[::-1])
-                # The depth of the same render: the pose estimator registers the moved camera's depth against it.
-                self._reference_depth_pool[state] = np.ascontiguousarray(self._depth_metres(buffer)[::-1])
-            if not self._reference_pool:
-                raise R2CError("this task has no initial states to render reference frames from.")
+        layout = self._fixed_layout()
+        if self._reference_pool is None or layout != self._reference_layout:
+            self._render_reference_pool()
+            self._reference_layout = layout
+        assert self._reference_pool is not None
         others = [frame for state, frame in self._reference_pool.items() if state != self._state_id]
         return others[: self.reference_count]
 
+    def _fixed_layout(self) -> bytes:
+        """Where the episode's build put every body relative to its parent (changes only with a rebuild)."""
+        model = self._sim.model
+        return np.asarray(model.body_pos).tobytes() + np.asarray(model.body_quat).tobytes()
+
+    def _render_reference_pool(self) -> None:
+        from libero.libero.envs import OffScreenRenderEnv
+
+        if self._reference_env is None:
+            with contextlib.redirect_stdout(io.StringIO()):
+                self._reference_env = OffScreenRenderEnv(
+                    bddl_file_name=self._task_bddl_file, camera_heights=self.observation_height,
+                    camera_widths=self.observation_width, control_freq=self.control_freq, hard_reset=False,
+                    use_camera_obs=False,  # its steps only settle the scene; the frames are rendered once, below
+                )  # fmt: skip
+                self._reference_env.reset()
+        ref, model = self._reference_env, self._sim.model
+        ref.sim.model.body_pos[:] = model.body_pos
+        ref.sim.model.body_quat[:] = model.body_quat
+        self._reference_pool, self._reference_depth_pool = {}, {}
+        h, w = self.camera_size
+        states = self._init_states
+        for state in REFERENCE_STATES:
+            if states is None or state >= len(states):
+                continue
+            with contextlib.redirect_stdout(io.StringIO()):
+                ref.set_init_state(states[state])
+                ref.env.timestep, ref.env.done = 0, False  # its episode clock: it renders, it never runs out
+                for _ in range(self.num_steps_wait):
+                    ref.step(get_libero_dummy_action())
+            rgb, buffer = ref.sim.render(camera_name=AGENTVIEW_CAMERA, height=h, width=w, depth=True)
+            self._reference_pool[state] = np.ascontiguousarray(rgb[::-1])
+            # The depth of the same render: the pose estimator registers the moved camera's depth against it.
+            self._reference_depth_pool[state] = np.ascontiguousarray(self._depth_metres(buffer)[::-1])
+        if not self._reference_pool:
+            raise R2CError("this task has no initial states to render reference frames from.")
+
     def _reference_depths(self) -> list[np.ndarray] | None:
         """The depths of :meth:`_references`' frames, in the same order (None for PNG references: no depth)."""
-        pool = getattr(self, "_reference_depth_pool", None)
+        pool = self._reference_depth_pool
         if self._reference_source is not None or not pool:
             return None
         return [d for state, d in pool.items() if state != self._state_id][: self.reference_count]
@@ -404,15 +439,15 @@ class ShiftedLiberoEnv(LiberoEnv):
         self._log_outcome()
         self._ensure_env()
         self._state_id = self.init_state_id % len(self._init_states) if self._init_states is not None else 0
-        needs_references = self.view == "r2c-ref" or self._condition_name.endswith("-est")
-        references = self._references() if needs_references else []
-        depths = self._reference_depths() if needs_references else None
         # LeRobot's reset renders the nominal camera before this one is moved: no view transform for that frame.
         self._resetting = True
         try:
             observation, info = super().reset(seed=seed, **kwargs)
         finally:
             self._resetting = False
+        needs_references = self.view == "r2c-ref" or self._condition_name.endswith("-est")
+        references = self._references() if needs_references else []  # after the rebuild: its fixtures
+        depths = self._reference_depths() if needs_references else None
         T_nominal = self._camera_pose()
         T_cam = self._place_camera(T_nominal) if self.camera_moves else T_nominal
         self.T_dst_src = np.linalg.inv(T_nominal) @ T_cam
@@ -460,6 +495,9 @@ class ShiftedLiberoEnv(LiberoEnv):
 
     def close(self) -> None:
         self._log_outcome()
+        if self._reference_env is not None:
+            self._reference_env.close()
+            self._reference_env = None
         super().close()
 
     def _episode_info(self) -> dict[str, Any]:
