@@ -289,9 +289,9 @@ def test_references_show_the_episodes_own_fixtures_and_leave_its_physics_alone()
         try:
             runs = []
             for seed in (0, 1):
-                obs, _ = env.reset(seed=seed)
+                env.reset(seed=seed)
                 for _ in range(3):
-                    obs, *_ = env.step(np.zeros(7, dtype=np.float32))
+                    env.step(np.zeros(7, dtype=np.float32))
                 runs.append((env._reference_depths(), env._env.sim.data.qpos.copy()))
         finally:
             env.close()
