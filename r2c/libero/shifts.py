@@ -30,7 +30,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -200,7 +200,7 @@ class ShiftConfig:
     # "own": each reference rebuilds the simulator with its own seed, so LIBERO jitters the jointless fixtures
     # (cabinets, stoves) up to ~1.5 cm elsewhere than in the scene; "scene": the references keep the scene's
     # fixtures (its build seed), i.e. other moments of one workspace whose furniture stays, as on a robot.
-    reference_fixtures: str = "own"
+    reference_fixtures: Literal["own", "scene"] = "own"
 
 
 def noisy_view_depth(
