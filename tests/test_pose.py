@@ -188,3 +188,18 @@ def test_bench_summary_counts_accepted_but_wrong() -> None:
     assert s["accepted"] == 0.75 and s["within_1deg_2cm"] == 0.25 and s["accepted_wrong"] == 0.25
     assert s["reachable"] == 0.25
     assert summarise(rows, min_confidence=0.75)[0]["accepted_wrong"] == 0.0
+
+
+def test_bench_pose_says_where_the_references_fixtures_stand(tmp_path: Path, capsys) -> None:
+    import shutil
+
+    for mode in ("own", "scene"):
+        copy = tmp_path / mode
+        shutil.copytree(SHIFTS, copy)
+        if mode == "scene":  # as r2c libero shifts --reference-fixtures scene records it
+            manifest = json.loads((copy / "manifest.json").read_text())
+            (copy / "manifest.json").write_text(json.dumps({**manifest, "reference_fixtures": "scene"}))
+        out = tmp_path / f"{mode}.json"
+        assert main(["bench", "pose", str(copy), "--limit", "1", "--no-psnr", "--json", str(out)]) == 0
+        assert json.loads(out.read_text())["reference_fixtures"] == mode
+        assert f"(fixtures: {mode})" in capsys.readouterr().out

@@ -340,9 +340,11 @@ def main(argv: Sequence[str]) -> int:
     rows = run(shiftset, config, args.references, args.limit, not args.no_psnr, args.progress, args.every, method)
     summary = summarise(rows)
     appearance = summarise(appearance_rows(rows)) if method == "geometric" else None
+    # Where the references' fixtures stand (r2c libero shifts --reference-fixtures): sets made before say nothing.
+    fixtures = str(shiftset.manifest.get("reference_fixtures", "own"))
     print(
-        f"pose: {args.shiftset} ({len(rows)} views, {args.references} references, {method} path, "
-        f"accept at confidence >= {config.min_confidence:.2f})"
+        f"pose: {args.shiftset} ({len(rows)} views, {args.references} references (fixtures: {fixtures}), "
+        f"{method} path, accept at confidence >= {config.min_confidence:.2f})"
     )
     print(markdown(summary))
     if appearance is not None:
@@ -354,6 +356,7 @@ def main(argv: Sequence[str]) -> int:
             {
                 "shiftset": str(args.shiftset),
                 "references": args.references,
+                "reference_fixtures": fixtures,
                 "method": method,
                 "min_confidence": config.min_confidence,
                 "summary": summary,
