@@ -19,6 +19,7 @@ import numpy as np
 
 from r2c.errors import R2CError
 from r2c.runtime.reference import AGREEMENT_THRESHOLD, ReferenceScorer, pick_typical, save_reference
+from r2c.runtime.rgbd_files import read_depth, read_rgb
 
 if TYPE_CHECKING:
     from r2c.data.lerobot_source import CameraInfo, LeRobotSource
@@ -64,15 +65,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 # ----- live view -----
-def _read_rgb(path: Path, flag: str) -> np.ndarray:
-    if not path.is_file():
-        raise R2CError(f"{flag} {path} does not exist.")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise R2CError(f"cannot read {flag} {path}: the file is not a decodable image.")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-
-
 def _read_mask(path: Path) -> np.ndarray:
     if not path.is_file():
         raise R2CError(f"--valid {path} does not exist.")
@@ -82,24 +74,6 @@ def _read_mask(path: Path) -> np.ndarray:
     if mask.ndim != 2:
         raise R2CError(f"--valid {path} must be a single-channel mask, got {mask.shape[2]} channels.")
     return mask > 0
-
-
-def read_depth(path: Path) -> np.ndarray:
-    """float32 (H, W) metres from a uint16 millimetre PNG (0 = no depth) or a float .npy in metres."""
-    if not path.is_file():
-        raise R2CError(f"--depth {path} does not exist.")
-    if path.suffix.lower() == ".npy":
-        try:
-            depth = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as err:
-            raise R2CError(f"cannot read --depth {path}: {err}.") from err
-        if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.floating):
-            raise R2CError(f"--depth {path} must hold a 2-D float array in metres, got {depth.dtype} {depth.shape}.")
-        return depth.astype(np.float32)
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.dtype != np.uint16 or image.ndim != 2:
-        raise R2CError(f"--depth {path} must be a single-channel 16-bit PNG in millimetres or a float .npy in metres.")
-    return image.astype(np.float32) / 1000.0
 
 
 def live_view(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, str] | None:
@@ -113,7 +87,7 @@ def live_view(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, str] | 
     if given_direct:
         if len(given_direct) < 2:
             raise R2CError("--rerender and --valid go together: give both.")
-        rerender, valid = _read_rgb(args.rerender, "--rerender"), _read_mask(args.valid)
+        rerender, valid = read_rgb(args.rerender, "--rerender"), _read_mask(args.valid)
         if valid.shape != rerender.shape[:2]:
             raise R2CError(
                 f"--valid is {valid.shape[0]}x{valid.shape[1]} but --rerender is "
@@ -128,7 +102,7 @@ def live_view(args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray, str] | 
         from r2c.runtime.reproject import RUNTIME_INTERPOLATION, RUNTIME_VISIBILITY_CHECK, reproject
 
         cal = Calibration.load(args.calibration)
-        rgb, depth = _read_rgb(args.rgb, "--rgb"), read_depth(args.depth)
+        rgb, depth = read_rgb(args.rgb, "--rgb"), read_depth(args.depth, "--depth")
         # As RestorePipeline re-renders by default, so the chosen frame is judged on what the model will get.
         result = reproject(rgb, depth, cal.K_src, cal.K_dst, cal.T_dst_src, cal.dst_size,
                            visibility_check=RUNTIME_VISIBILITY_CHECK, interpolation=RUNTIME_INTERPOLATION)

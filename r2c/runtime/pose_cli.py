@@ -17,6 +17,7 @@ from r2c.atomic import atomic_write_json, check_output_file
 from r2c.errors import R2CError
 from r2c.runtime.charuco import CharucoSpec, board_pixels, estimate_pose_charuco, write_board
 from r2c.runtime.reproject import _check_size
+from r2c.runtime.rgbd_files import read_depth, read_rgb
 
 
 def _spec(args: argparse.Namespace) -> CharucoSpec:
@@ -75,40 +76,14 @@ def _read(path: Path) -> object:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
-def _read_depth(path: Path, what: str) -> np.ndarray:
-    """float32 (H, W) metres from a uint16 millimetre PNG (0 = none) or a float .npy in metres."""
-    if not path.is_file():
-        raise R2CError(f"{what} {path} does not exist.")
-    if path.suffix.lower() == ".npy":
-        try:
-            depth = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as err:
-            raise R2CError(f"cannot read {what} {path}: {err}.") from err
-        if depth.ndim != 2 or not np.issubdtype(depth.dtype, np.floating):
-            raise R2CError(f"{what} {path} must hold a 2-D float array in metres, got {depth.dtype} {depth.shape}.")
-        return depth.astype(np.float32)
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None or image.dtype != np.uint16 or image.ndim != 2:
-        raise R2CError(f"{what} {path} must be a single-channel 16-bit PNG in millimetres or a float .npy in metres.")
-    return image.astype(np.float32) / 1000.0
-
-
-def _read_rgb(path: Path, what: str) -> np.ndarray:
-    if not path.is_file():
-        raise R2CError(f"{what} {path} does not exist.")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise R2CError(f"cannot read {what} {path} as an image.")
-    return np.ascontiguousarray(image[:, :, ::-1])
-
-
 def _dataset_references(
     root: Path, episodes: Sequence[int], frame: int, camera: str | None
 ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray | None]:
     """(RGB uint8 (H, W, 3), depth float32 (H, W) metres, intrinsics (3, 3) or None) of frame ``frame`` of each
     of ``episodes`` of the LeRobot dataset at ``root`` (the toolkit's dataset reader; camera default: the
     dataset's external camera)."""
-    from r2c.data.lerobot_source import open_source, read_depth, read_frames, read_intrinsics
+    from r2c.data.lerobot_source import open_source, read_frames, read_intrinsics
+    from r2c.data.lerobot_source import read_depth as read_episode_depth
     from r2c.data.reference_frames import EXTERNAL_CAMERA
 
     if not (root / "meta" / "info.json").is_file():
@@ -126,7 +101,7 @@ def _dataset_references(
             raise R2CError(f"--frame {frame} is outside episode {episode} ({dataset.episode_length(episode)} frames).")
         src = dataset.episode_source(episode, cam, with_depth=True)
         rgbs += [image for _, image in read_frames(src, [frame], None)]
-        depths.append(read_depth(src, [frame], rgbs[-1].shape[:2])[0].astype(np.float32))
+        depths.append(read_episode_depth(src, [frame], rgbs[-1].shape[:2])[0].astype(np.float32))
         if src.intrinsics_key is not None:
             ks.append(read_intrinsics(src, [frame])[0])
     return rgbs, depths, (ks[0] if ks else None)
@@ -138,8 +113,8 @@ def _estimate(args: argparse.Namespace) -> int:
 
     check_output_file(args.out)
     k_src, k_dst, size = _intrinsics(args.intrinsics) if args.intrinsics is not None else (None, None, None)
-    rgb = _read_rgb(args.rgb, "--rgb")
-    depth = _read_depth(args.depth, "--depth")
+    rgb = read_rgb(args.rgb, "--rgb")
+    depth = read_depth(args.depth, "--depth")
     if depth.shape != rgb.shape[:2]:
         raise R2CError(f"--depth is {depth.shape[0]}x{depth.shape[1]} but --rgb is {rgb.shape[0]}x{rgb.shape[1]}; "
                        "give the depth aligned with the image.")  # fmt: skip
@@ -155,8 +130,8 @@ def _estimate(args: argparse.Namespace) -> int:
         if len(args.reference_depths or []) != len(args.references):
             raise R2CError(f"--reference-depths must name one depth per reference ({len(args.references)}), got "
                            f"{len(args.reference_depths or [])}.")  # fmt: skip
-        refs = [_read_rgb(p, "reference") for p in args.references]
-        ref_depths = [_read_depth(p, "reference depth") for p in args.reference_depths]
+        refs = [read_rgb(p, "reference") for p in args.references]
+        ref_depths = [read_depth(p, "reference depth") for p in args.reference_depths]
     if k_src is None or k_dst is None:
         raise R2CError("give --intrinsics (K_src, K_dst, dst_size), or a --dataset that records the intrinsics.")
     size = size or list(refs[0].shape[:2])
