@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from r2c.lazy import lazy_getattr
 
-__version__ = "0.3.0"
+__version__ = "0.4.0"
 
 _EXPORTS: dict[str, str] = {
     "PairStore": "r2c.data.pair_store",
