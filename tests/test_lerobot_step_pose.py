@@ -118,3 +118,20 @@ def test_intrinsics_from_a_file_and_bad_pose_config_are_one_sentence(references,
             kwargs["calibration"] = {**INTRINSICS, "T_dst_src": np.eye(4).tolist()}
         with pytest.raises(R2CError, match=message):
             R2CRestoreStep(**kwargs)
+
+
+def test_a_frame_whose_depth_dropped_out_never_stops_the_step(references):
+    step = estimating_step(references, pose_every=1)
+    rgb, depth = render(look_at([0.75, 0.45, 0.85]))
+    empty = np.full_like(depth, np.nan)
+    obs = observation(rgb, empty)
+    out = step.observation(dict(obs))[IMAGE]  # no pose yet, no depth: passed through, no estimate tried
+    assert step.pose_state.status is TrackStatus.REFUSED and torch.equal(out, obs[IMAGE])
+    step.observation(observation(rgb, depth))
+    assert step.pose_state.status is TrackStatus.ESTIMATED
+    held = step.pipeline.calibration.T_dst_src.copy()
+    out = step.observation(observation(rgb, np.zeros_like(depth)))[IMAGE]  # a dropped frame with a pose held
+    assert step.pose_state.status is TrackStatus.KEPT and np.array_equal(step.pipeline.calibration.T_dst_src, held)
+    assert out.shape == (1, 3, *SIZE) and bool(torch.isfinite(out).all())
+    step.observation(observation(rgb, depth))
+    assert step.pose_state.status is TrackStatus.KEPT  # the next good frame still agrees with the kept pose

@@ -977,7 +977,14 @@ class PoseTracker:
 
     def step(self, rgb: np.ndarray, depth: np.ndarray) -> TrackStep:
         """Check (and if needed re-estimate) the pose for one observation: ``rgb`` uint8 (H, W, 3), ``depth``
-        float (H, W) metres. Returns a :class:`TrackStep`."""
+        float (H, W) metres. Returns a :class:`TrackStep`. A frame whose depth dropped out (no finite value above
+        0: a sensor hiccup) tells nothing about the pose: the pose in use is kept (status KEPT) or, with none,
+        the step is REFUSED without an estimate; a live loop does not stop for one bad frame."""
+        if isinstance(depth, np.ndarray) and depth.dtype.kind == "f" and not np.any(np.isfinite(depth) & (depth > 0)):
+            if self.T_dst_src is not None:
+                return TrackStep(TrackStatus.KEPT, self.T_dst_src, self.baseline, None,
+                                 "kept the pose: this frame has no valid depth to check it against.")  # fmt: skip
+            return TrackStep(TrackStatus.REFUSED, None, 0.0, None, "no pose: this frame has no valid depth.")
         if self.T_dst_src is not None:
             agree = self._agreement(rgb, depth, self.T_dst_src)
             if agree >= self.drop * self.baseline:
