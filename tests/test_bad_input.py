@@ -4,6 +4,7 @@ and leaves nothing half-written. Also two rollout bookkeeping bugs (the episode 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -86,6 +87,20 @@ def test_pose_charuco_refusal_is_one_sentence_on_stderr_and_exit_2(board_images:
     captured = capsys.readouterr()
     assert "refused" in _one_sentence(captured.err) and "moved camera" in captured.err
     assert captured.out == ""
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("moved", "message"), [("none.png", "--moved .* does not exist"),
+                                                 ("cams.json", "cannot read --moved .* as an image")])  # fmt: skip
+def test_pose_charuco_names_an_unreadable_image_in_one_sentence(board_images: Path, tmp_path: Path, capsys,
+                                                                moved: str, message: str) -> None:  # fmt: skip
+    cams = tmp_path / "cams.json"
+    cams.write_text(json.dumps({"K_src": K.tolist(), "K_dst": K.tolist(), "dst_size": [480, 640]}))
+    out = tmp_path / "cal.json"
+    argv = _charuco(board_images, cams, out)
+    argv[argv.index("--moved") + 1] = str(tmp_path / moved)
+    assert main(argv) == 2
+    assert re.search(message, _one_sentence(capsys.readouterr().err))
     assert not out.exists()
 
 

@@ -10,7 +10,6 @@ import json
 from collections.abc import Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from r2c.atomic import atomic_write_json, check_output_file
@@ -67,13 +66,6 @@ def _board_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--square-mm", type=float, default=40.0, help="side of a chessboard square (default 40 mm)")
     p.add_argument("--marker-mm", type=float, default=30.0, help="side of an ArUco marker (default 30 mm)")
     p.add_argument("--dictionary", default="DICT_5X5_100", help="OpenCV ArUco dictionary (default DICT_5X5_100)")
-
-
-def _read(path: Path) -> object:
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise R2CError(f"cannot read image {path}.")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 
 def _dataset_references(
@@ -199,7 +191,8 @@ def main(argv: Sequence[str]) -> int:
         )
         return 0
     k_src, k_dst, size = _intrinsics(args.intrinsics)
-    est = estimate_pose_charuco(_read(args.moved), k_src, _read(args.nominal), k_dst, spec)
+    moved, nominal = read_rgb(args.moved, "--moved"), read_rgb(args.nominal, "--nominal")
+    est = estimate_pose_charuco(moved, k_src, nominal, k_dst, spec)
     if not est.ok:  # a refusal is the user's to fix (board not seen, blurred): one sentence on stderr, exit 2
         detail = est.reason.removeprefix("refused: ").rstrip(".")
         raise R2CError(f"the ChArUco pose was refused ({detail}); no calibration written.")
